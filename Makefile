@@ -1,0 +1,40 @@
+# The two set-up commands: `make demo` and `make test`.
+PY ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+
+.PHONY: demo test lint typecheck bench clean venv
+
+$(STAMP): pyproject.toml
+	$(PY) -m venv $(VENV)
+	$(BIN)/pip install --quiet --upgrade pip
+	$(BIN)/pip install --quiet -e '.[dev]'
+	touch $(STAMP)
+
+venv: $(STAMP)
+
+## demo: install, then run a real two-robot mission in the simulator
+demo: $(STAMP)
+	$(BIN)/corelnav run missions/demo.json --out runs/demo.mcap
+	$(BIN)/corelnav replay runs/demo.mcap --check
+
+## test: lint, type-check and the whole test suite
+test: $(STAMP)
+	$(BIN)/ruff check engine adapters corelnav tests benchmarks
+	$(BIN)/mypy engine adapters corelnav
+	$(BIN)/python -m pytest -q -p no:cacheprovider tests; rc=$$?; \
+	  if [ $$rc -eq 5 ]; then echo "pytest collected no tests: failing" >&2; exit 1; fi; exit $$rc
+
+lint: $(STAMP)
+	$(BIN)/ruff check engine adapters corelnav tests benchmarks
+
+typecheck: $(STAMP)
+	$(BIN)/mypy engine adapters corelnav
+
+## bench: every benchmark; each prints its figures as JSON last
+bench: $(STAMP)
+	@for b in benchmarks/*.py; do echo "== $$b"; $(BIN)/python $$b || exit 1; done
+
+clean:
+	rm -rf $(VENV) runs *.egg-info .pytest_cache .mypy_cache .ruff_cache

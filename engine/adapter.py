@@ -1,0 +1,40 @@
+"""The one adapter interface that the simulator and the robot bridge implement.
+
+An adapter turns commands into observation events. It never sees the mission state
+and never decides anything; the engine never imports an adapter (adapters are
+passed in by the caller, e.g. the ``corelnav`` command line).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any, Protocol, runtime_checkable
+
+from engine.events.base import Event
+from engine.events.types import CommandIssued
+from engine.mission import Mission
+
+
+@runtime_checkable
+class Adapter(Protocol):
+    #: ``sim`` or ``robot:<id>``-style source tag used on the events it returns
+    name: str
+
+    def start(self, mission: Mission) -> list[Event]:
+        """Reset to the mission's start and return the first observations (tick 0)."""
+        ...
+
+    def execute(self, commands: Sequence[CommandIssued], tick: int) -> list[Event]:
+        """Carry out this tick's commands (at most one primitive per robot) and observe."""
+        ...
+
+    def close(self) -> None:
+        """Release resources; stop robots. Safe to call twice."""
+        ...
+
+
+@runtime_checkable
+class Scorer(Protocol):
+    """Adapters that know the ground truth score a run from its events alone."""
+
+    def score(self, mission: Mission, events: Sequence[Event]) -> dict[str, Any]: ...

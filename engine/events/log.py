@@ -1,0 +1,256 @@
+"""The MCAP event log: one message per event, one channel per event type.
+
+Writer
+    Each event type gets a ``jsonschema`` schema generated from its model and a
+    ``json``-encoded channel ``/corelnav/<Type>``, so any MCAP reader (Foxglove,
+    ``@mcap/core``, ``rerun mcap convert``) decodes every message without our code.
+    ``log_time`` is the logical clock (``seq + 1``, strictly increasing), ``publish_time``
+    the source clock where one exists, ``sequence`` a per-source counter. The caller
+    ``flush()``-es once per tick, which closes the chunk: a crash loses at most the
+    tick in flight. Engine version, mission name, seed and preset go into a metadata
+    record; the full mission and policy config are in ``MissionStarted``.
+
+Reader
+    ``read_log`` uses the indexed path for complete files and falls back to a
+    streaming recovery path for files cut off by a crash (or corrupted): it returns
+    every event of the complete chunks and a ``LogReport`` saying how many bytes were
+    lost. It raises ``LogError`` (one clear line) only when nothing of the file is an
+    MCAP log (missing, empty, wrong magic).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import struct
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any
+
+from mcap.exceptions import McapError
+from mcap.reader import make_reader
+from mcap.records import Channel, Chunk, DataEnd, Footer, Message, Schema
+from mcap.stream_reader import StreamReader, breakup_chunk
+from mcap.writer import CompressionType, Writer
+from pydantic import ValidationError
+
+from engine.events.base import Event
+from engine.events.types import EVENT_ADAPTER, EVENT_TYPES
+from engine.events.upcast import SchemaVersionError, upcast
+
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+TOPIC_PREFIX = "/corelnav/"
+PROFILE = "corelnav"
+
+
+class LogError(ValueError):
+    """A file that is not a readable CoRelNav log (message: one line naming the file)."""
+
+
+@dataclass
+class LogReport:
+    path: str
+    events: int = 0
+    truncated: bool = False
+    recovered: bool = False
+    bytes_total: int = 0
+    bytes_discarded: int = 0
+    error: str | None = None
+    metadata: dict[str, dict[str, str]] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "events": self.events,
+            "truncated": self.truncated,
+            "recovered_events": self.events if self.recovered else 0,
+            "bytes_total": self.bytes_total,
+            "bytes_discarded": self.bytes_discarded,
+            "error": self.error,
+        }
+
+
+def schema_for(cls: type[Event]) -> bytes:
+    schema = cls.model_json_schema(mode="serialization")
+    schema["$comment"] = f"corelnav event {cls.__name__} schema v{cls.SCHEMA_VERSION}"
+    return json.dumps(schema, sort_keys=True).encode()
+
+
+class LogWriter:
+    """Append-only MCAP writer for events (strictly increasing ``seq``)."""
+
+    def __init__(self, path: str | Path, metadata: dict[str, str] | None = None, chunk_size: int = 4 * 1024 * 1024):
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._file: IO[bytes] = open(self.path, "wb")  # noqa: SIM115 - closed in close()
+        self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        self._writer.start(profile=PROFILE, library="corelnav")
+        self._channels: dict[str, int] = {}
+        self._source_seq: dict[str, int] = {}
+        self._last_seq = -1
+        self._closed = False
+        self.digest = hashlib.sha256()
+        if metadata:
+            self._writer.add_metadata("corelnav", {k: str(v) for k, v in metadata.items()})
+
+    def _channel(self, cls: type[Event]) -> int:
+        name = cls.__name__
+        ch = self._channels.get(name)
+        if ch is None:
+            sid = self._writer.register_schema(name=f"corelnav.{name}", encoding="jsonschema", data=schema_for(cls))
+            ch = self._writer.register_channel(
+                topic=TOPIC_PREFIX + name, message_encoding="json", schema_id=sid, metadata={"schema_version": str(cls.SCHEMA_VERSION)}
+            )
+            self._channels[name] = ch
+        return ch
+
+    def append(self, event: Event) -> None:
+        if self._closed:
+            raise LogError(f"{self.path}: log already closed")
+        if event.seq <= self._last_seq:
+            raise ValueError(f"event seq {event.seq} not after {self._last_seq}")
+        self._last_seq = event.seq
+        n = self._source_seq.get(event.source, 0)
+        self._source_seq[event.source] = n + 1
+        log_time = event.seq + 1
+        data = event.model_dump_json().encode()
+        self._writer.add_message(
+            self._channel(type(event)),
+            log_time=log_time,
+            data=data,
+            publish_time=event.stamp_ns if event.stamp_ns is not None else log_time,
+            sequence=n % (2**32),
+        )
+        event.digest_into(self.digest)
+
+    def flush(self) -> None:
+        """Close the open chunk and push it to disk (once per tick)."""
+        if not self._closed:
+            self._writer.flush()
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self._writer.finish()
+        finally:
+            self._file.flush()
+            os.fsync(self._file.fileno())
+            self._file.close()
+
+    def __enter__(self) -> LogWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def decode_event(data: bytes) -> Event:
+    """Decode one message (JSON) into the current event model, upcasting old versions."""
+    obj = json.loads(data)
+    if not isinstance(obj, dict):
+        raise ValueError("event message is not a JSON object")
+    obj = upcast(obj)
+    ev: Event = EVENT_ADAPTER.validate_python(obj)
+    return ev
+
+
+def _check_header(path: Path) -> int:
+    try:
+        size = path.stat().st_size
+    except FileNotFoundError:
+        raise LogError(f"{path}: log file not found") from None
+    if path.is_dir():
+        raise LogError(f"{path}: is a directory, expected an .mcap log")
+    if size == 0:
+        raise LogError(f"{path}: log file is empty")
+    with open(path, "rb") as f:
+        magic = f.read(len(MCAP_MAGIC))
+    if magic != MCAP_MAGIC[: len(magic)] or len(magic) < len(MCAP_MAGIC):
+        raise LogError(f"{path}: not an MCAP file (bad magic bytes)")
+    return size
+
+
+def _indexed(path: Path, report: LogReport) -> list[Event]:
+    events: list[Event] = []
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        if summary is None:
+            raise McapError("no summary")
+        for name, md in _metadata(reader):
+            report.metadata[name] = md
+        for _schema, _channel, message in reader.iter_messages(log_time_order=True):
+            events.append(decode_event(message.data))
+    return events
+
+
+def _metadata(reader: Any) -> Iterator[tuple[str, dict[str, str]]]:
+    try:
+        for md in reader.iter_metadata():
+            yield md.name, dict(md.metadata)
+    except Exception:  # metadata is a convenience; events are the truth
+        return
+
+
+def _recover(path: Path, report: LogReport) -> list[Event]:
+    """Stream records; keep every complete, CRC-valid chunk; stop at the first bad byte."""
+    events: list[Event] = []
+    channels: dict[int, Channel] = {}
+    good_offset = 0
+    with open(path, "rb") as f:
+        reader = StreamReader(f, emit_chunks=True, validate_crcs=True)
+        try:
+            for record in reader.records:
+                if isinstance(record, Chunk):
+                    pending: list[Event] = []
+                    for sub in breakup_chunk(record, validate_crc=True):
+                        if isinstance(sub, Channel):
+                            channels[sub.id] = sub
+                        elif isinstance(sub, Message):
+                            pending.append(decode_event(sub.data))
+                    events.extend(pending)
+                elif isinstance(record, Channel):
+                    channels[record.id] = record
+                elif isinstance(record, Message):
+                    events.append(decode_event(record.data))
+                elif isinstance(record, Schema):
+                    pass
+                elif isinstance(record, DataEnd | Footer):
+                    good_offset = f.tell()
+                    break
+                good_offset = f.tell()
+        except (McapError, EOFError, struct.error, ValueError, ValidationError, SchemaVersionError, Exception) as e:
+            report.error = f"{type(e).__name__}: {e}".splitlines()[0][:200]
+    report.bytes_discarded = max(0, report.bytes_total - good_offset)
+    return events
+
+
+def read_log(path: str | Path) -> tuple[list[Event], LogReport]:
+    """Every event of the log in sequence order, and a report of what was recovered."""
+    p = Path(path)
+    size = _check_header(p)
+    report = LogReport(path=str(p), bytes_total=size)
+    try:
+        events = _indexed(p, report)
+    except Exception:
+        report.truncated = True
+        report.recovered = True
+        events = _recover(p, report)
+    events.sort(key=lambda e: e.seq)
+    report.events = len(events)
+    return events, report
+
+
+def iter_types() -> tuple[type[Event], ...]:
+    return EVENT_TYPES
+
+
+def log_digest(events: list[Event]) -> str:
+    """The run's identity: SHA-256 over every event's decoded content, in order."""
+    h = hashlib.sha256()
+    for e in events:
+        e.digest_into(h)
+    return h.hexdigest()

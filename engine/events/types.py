@@ -1,0 +1,329 @@
+"""Every event type of the engine, and the discriminated union over them.
+
+Grouped by where they come from:
+
+* mission lifecycle (engine): ``MissionStarted``, ``MissionEnded``
+* observations (adapters): ``FrameObserved``, ``PanoramaCaptured``, ``ActionExecuted``,
+  ``RobotStatusChanged``, ``OperatorInstructed``
+* model traffic (gateway): ``ModelRequested`` (a decision), ``ModelResponded``
+* decisions (policies): ``PolicyInvoked``, ``TasksRegistered``, ``GoalsAssigned``,
+  ``CandidateProposed``, ``VerificationJudged``, ``TargetAssigned``, ``TaskClosed``,
+  ``CommandIssued``
+
+Paper symbols: a task is ``tau = (c_tar, L_tau)`` with clauses
+``l_k = (rho_k, pi_k, c_sup_k)`` (Eq. 1).
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Any, Literal
+
+from pydantic import Field, TypeAdapter
+
+from engine.events.base import CameraIntrinsics, Event, Frozen, Pose
+from engine.events.codec import Array
+
+# ----------------------------------------------------------------------------- values
+
+Predicate = Literal["near", "next_to", "under", "on", "above", "between"]
+#: Number of supports each predicate takes (predicate arity minus the target).
+PREDICATE_ARITY: dict[str, int] = {
+    "near": 1,
+    "next_to": 1,
+    "under": 1,
+    "on": 1,
+    "above": 1,
+    "between": 2,
+}
+
+
+class Clause(Frozen):
+    """``l_k = (rho_k, pi_k, c_sup_k)``: stable id, predicate and ordered support categories."""
+
+    rho: str
+    predicate: Predicate
+    supports: tuple[str, ...]
+
+
+class TaskSpec(Frozen):
+    """``tau = (c_tar, L_tau)`` plus the instruction text ``q_tau`` it came from."""
+
+    id: str
+    text: str
+    target: str
+    clauses: tuple[Clause, ...] = ()
+
+    @property
+    def relational(self) -> bool:
+        return bool(self.clauses)
+
+
+class Waypoint(Frozen):
+    x: float
+    y: float
+    yaw: float | None = None
+
+
+class PanoramaView(Frozen):
+    """One of the panorama's views (12 views, 30 degrees apart, in the simulator)."""
+
+    yaw: float
+    depth: Array
+    instances: Array
+    categories: dict[int, str] = Field(default_factory=dict)
+    rgb: Array | None = None
+
+
+class Assignment(Frozen):
+    """One robot's exploration goal in a joint tuple (Eq. 4)."""
+
+    robot: str
+    frontier: Waypoint
+    task: str | None = None
+    score: float = 0.0
+
+
+# ----------------------------------------------------------------------------- lifecycle
+
+
+class MissionStarted(Event):
+    """Everything needed to replay the run from the log alone."""
+
+    type: Literal["MissionStarted"] = "MissionStarted"
+    mission: dict[str, Any]
+    policy: dict[str, Any]
+    preset: str
+    engine_version: str
+    seed: int
+    models: dict[str, Any] = Field(default_factory=dict)
+
+
+class MissionEnded(Event):
+    type: Literal["MissionEnded"] = "MissionEnded"
+    reason: Literal["tasks_closed", "budget", "fault", "interrupted", "stopped"]
+    outcome: dict[str, Any] = Field(default_factory=dict)
+
+
+# ----------------------------------------------------------------------------- observations
+
+
+class FrameObserved(Event):
+    """One RGB-D frame with oracle (sim) or detector (robot) instance masks.
+
+    ``depth`` is uint16 millimetres (0 = no return), ``instances`` uint16 instance ids
+    (0 = background), ``categories`` maps every id present to its category.
+    """
+
+    type: Literal["FrameObserved"] = "FrameObserved"
+    robot: str
+    pose: Pose
+    camera: CameraIntrinsics
+    depth: Array
+    instances: Array
+    categories: dict[int, str] = Field(default_factory=dict)
+    rgb: Array | None = None
+
+
+class PanoramaCaptured(Event):
+    type: Literal["PanoramaCaptured"] = "PanoramaCaptured"
+    robot: str
+    pose: Pose
+    camera: CameraIntrinsics
+    views: tuple[PanoramaView, ...]
+
+
+class ActionExecuted(Event):
+    """A primitive the adapter executed. ``pose_gt`` only where the adapter knows it (sim)."""
+
+    SCHEMA_VERSION = 2
+    type: Literal["ActionExecuted"] = "ActionExecuted"
+    v: int = 2
+    robot: str
+    action: Literal["forward", "turn_left", "turn_right", "stop", "waypoint"]
+    collided: bool = False
+    distance: float = 0.0
+    pose_gt: Pose | None = None
+
+
+class RobotStatusChanged(Event):
+    type: Literal["RobotStatusChanged"] = "RobotStatusChanged"
+    robot: str
+    status: Literal["active", "faulted", "reconnected", "stopped"]
+    reason: str = ""
+
+
+class OperatorInstructed(Event):
+    type: Literal["OperatorInstructed"] = "OperatorInstructed"
+    text: str
+
+
+# ----------------------------------------------------------------------------- model traffic
+
+
+class ModelRequested(Event):
+    """A request to a model provider. ``key`` = SHA-256 of canonical ``{kind, payload}``.
+
+    ``refs`` says what the answer is for (node, instance, task ids); it is not part of
+    the key, so identical questions asked for different reasons share an answer.
+    """
+
+    DECISION = True
+    type: Literal["ModelRequested"] = "ModelRequested"
+    request_id: str
+    kind: Literal["embed_text", "verify_relation", "parse_instruction", "assign_frontiers", "embed_image"]
+    payload: dict[str, Any]
+    key: str
+    refs: dict[str, Any] = Field(default_factory=dict)
+
+
+class ModelResponded(Event):
+    type: Literal["ModelResponded"] = "ModelResponded"
+    request_id: str
+    key: str
+    kind: str
+    provider: str
+    ok: bool
+    payload: dict[str, Any] = Field(default_factory=dict)
+    error: str | None = None
+    #: timeouts, connection errors, 429/5xx: the question was never answered
+    transport_failure: bool = False
+    usage: dict[str, int] = Field(default_factory=dict)
+    latency_ms: float | None = None
+    vectors: Array | None = None
+
+
+# ----------------------------------------------------------------------------- decisions
+
+
+class PolicyInvoked(Event):
+    """Marks one call of ``policy.decide``; the decisions that follow belong to it."""
+
+    DECISION = True
+    type: Literal["PolicyInvoked"] = "PolicyInvoked"
+    round: int
+
+
+class TasksRegistered(Event):
+    DECISION = True
+    type: Literal["TasksRegistered"] = "TasksRegistered"
+    tasks: tuple[TaskSpec, ...]
+
+
+class GoalsAssigned(Event):
+    """The joint exploration tuple ``f*_A`` (Eq. 4) and whether hysteresis kept the old one."""
+
+    DECISION = True
+    type: Literal["GoalsAssigned"] = "GoalsAssigned"
+    assignments: tuple[Assignment, ...]
+    q_value: float = 0.0
+    kept_previous: bool = False
+    shortlists: dict[str, list[dict[str, Any]]] = Field(default_factory=dict)
+
+
+class CandidateProposed(Event):
+    """A hypothesis ``h = (tau, id_tar, V_h, D_h)`` gets (another) evidence node."""
+
+    DECISION = True
+    type: Literal["CandidateProposed"] = "CandidateProposed"
+    task: str
+    target_id: int
+    node: int
+    s: float = 0.0
+    z: float = 0.0
+
+
+class VerificationJudged(Event):
+    """The verifier's answer (Eq. 5) after the deterministic gate ``C(h, E)``."""
+
+    DECISION = True
+    type: Literal["VerificationJudged"] = "VerificationJudged"
+    task: str
+    target_id: int
+    nodes: tuple[int, ...]
+    answer: Literal["YES", "NO", "UNCERTAIN"]
+    gate: bool
+    gate_reason: str = ""
+    clauses: tuple[dict[str, Any], ...] = ()
+    transport_failure: bool = False
+    aggregated: bool = False
+    request_id: str = ""
+
+
+class TargetAssigned(Event):
+    """Final Hungarian assignment of a verified target to a robot."""
+
+    DECISION = True
+    type: Literal["TargetAssigned"] = "TargetAssigned"
+    task: str
+    robot: str
+    instance: int
+    approach: Waypoint
+    cost: float
+
+
+class TaskClosed(Event):
+    DECISION = True
+    type: Literal["TaskClosed"] = "TaskClosed"
+    task: str
+    robot: str
+    instance: int
+    reason: Literal["arrived", "unreachable", "abandoned"] = "arrived"
+
+
+class CommandIssued(Event):
+    """A command for an adapter: a waypoint with its planned path, a panorama or a stop."""
+
+    DECISION = True
+    type: Literal["CommandIssued"] = "CommandIssued"
+    robot: str
+    kind: Literal["waypoint", "panorama", "stop", "action"]
+    waypoint: Waypoint | None = None
+    path: tuple[tuple[float, float], ...] = ()
+    action: Literal["forward", "turn_left", "turn_right"] | None = None
+    purpose: str = ""
+
+
+EVENT_TYPES: tuple[type[Event], ...] = (
+    MissionStarted,
+    MissionEnded,
+    FrameObserved,
+    PanoramaCaptured,
+    ActionExecuted,
+    RobotStatusChanged,
+    OperatorInstructed,
+    ModelRequested,
+    ModelResponded,
+    PolicyInvoked,
+    TasksRegistered,
+    GoalsAssigned,
+    CandidateProposed,
+    VerificationJudged,
+    TargetAssigned,
+    TaskClosed,
+    CommandIssued,
+)
+
+EVENT_BY_NAME: dict[str, type[Event]] = {cls.__name__: cls for cls in EVENT_TYPES}
+
+AnyEvent = Annotated[
+    MissionStarted
+    | MissionEnded
+    | FrameObserved
+    | PanoramaCaptured
+    | ActionExecuted
+    | RobotStatusChanged
+    | OperatorInstructed
+    | ModelRequested
+    | ModelResponded
+    | PolicyInvoked
+    | TasksRegistered
+    | GoalsAssigned
+    | CandidateProposed
+    | VerificationJudged
+    | TargetAssigned
+    | TaskClosed
+    | CommandIssued,
+    Field(discriminator="type"),
+]
+
+EVENT_ADAPTER: TypeAdapter[Any] = TypeAdapter(AnyEvent)

@@ -1,0 +1,182 @@
+"""Policy configuration: every weight under the paper's symbol, every switch a preset uses.
+
+``--set KEY=VALUE`` addresses these by dotted path (``joint.w_u=1.5``,
+``verify.theta_z=0.8``); an unknown key is bad input (exit 2).
+"""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+
+class Section(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+
+class FieldConfig(Section):
+    """Eq. 2: ``a_nj = lambda_n cos(e_tau, e_n) + lambda_o cos(e_tau, e_j)``, bandwidth ``sigma``."""
+
+    lambda_n: float = Field(0.5, ge=0.0, le=1.0)
+    lambda_o: float = Field(0.5, ge=0.0, le=1.0)
+    sigma: float = Field(1.5, gt=0.0, description="field bandwidth (m)")
+    context_radius_m: float = Field(2.0, gt=0.0, description="nearby categories in d_j")
+
+
+class ShortlistConfig(Section):
+    """Eq. 3 per-robot shortlist ``P_i(f)``; bars are fixed typical scales."""
+
+    K: int = Field(4, ge=1, le=16)
+    eta: float = Field(0.5, ge=0.0, description="terminal-view bonus weight")
+    w_u: float = 1.0
+    w_d: float = 0.5
+    w_o: float = 1.0
+    w_b: float = 0.8
+    w_a: float = 0.5
+    w_h: float = 0.3
+    scale_gain_cells: float = Field(400.0, gt=0.0)
+    scale_actions: float = Field(60.0, gt=0.0)
+    rollout_len_m: float = Field(1.5, ge=0.0)
+    rollout_samples: int = Field(3, ge=1)
+    min_frontier_cells: int = Field(6, ge=1)
+    max_frontiers: int = Field(32, ge=1, description="frontier clusters kept per tick (largest first)")
+    frontier_segment_m: float = Field(3.0, gt=0.0, description="long frontier clusters are split into tiles this wide")
+    rollout_extend_m: float = Field(0.5, ge=0.0, description="rollout continues this far past f into unknown")
+    vis_factor: int = Field(2, ge=1, le=8, description="visibility is ray-cast on cells this many map cells wide")
+    hfov_deg: float = Field(79.0, gt=0.0, le=360.0, description="camera HFOV when the robot has no intrinsics")
+    vis_range_m: float = Field(5.0, gt=0.0, description="predicted visibility range (depth_max)")
+    scale_d: float = Field(1.0, gt=0.0, description="typical directional prior D")
+    scale_o: float = Field(1.0, gt=0.0, description="typical object heat O")
+    scale_reuse: float = Field(1.0, gt=0.0, description="typical reuse fraction R")
+    sector_sigma_deg: float = Field(45.0, gt=0.0, description="angular bandwidth of the directional prior")
+    bonus_radius_m: float = Field(3.0, gt=0.0, description="B: frontier within this distance of an UNCERTAIN target")
+    bonus_min_angle_deg: float = Field(60.0, ge=0.0, description="B: bearing differs this much from observed sectors")
+
+
+class JointConfig(Section):
+    """Eq. 4 joint team assignment ``Q_A`` with hysteresis ``Delta_h``."""
+
+    enabled: bool = True
+    w_u: float = 1.0
+    w_o: float = 1.0
+    w_b: float = 0.8
+    w_s: float = 0.4
+    w_a: float = 0.5
+    w_h: float = 0.3
+    w_c: float = 0.5
+    delta_h: float = Field(2.0, ge=0.0, description="keep the previous tuple unless dQ >= delta_h")
+    min_separation_m: float = Field(1.0, ge=0.0)
+    scale_sep_m: float = Field(8.0, gt=0.0)
+    exact_max_tuples: int = Field(4096, ge=1, description="exhaustive search up to this many tuples")
+    beam_width: int = Field(64, ge=1)
+
+
+class ExplorationConfig(Section):
+    """Which exploration strategy and how often it replans."""
+
+    strategy: Literal["corelnav", "greedy", "cost_utility", "no_joint", "llm_frontiers"] = "corelnav"
+    replan_every: int = Field(8, ge=1)
+    cost_utility_beta: float = Field(1.0, ge=0.0, description="Julia et al. path-cost weight")
+    goal_reached_m: float = Field(0.5, gt=0.0)
+
+
+class VerifyConfig(Section):
+    """Sec. III-E candidate decision, verification and aggregation."""
+
+    enabled: bool = True
+    cross_node: bool = True
+    share_evidence: bool = True
+    theta_s: float = 0.25
+    theta_z: float = 0.5
+    eps: float = 1e-3
+    max_attempts: int = Field(3, ge=1)
+    cooldown: int = Field(8, ge=0)
+    roi_m: float = Field(4.0, gt=0.0)
+    uncertain_bonus: float = Field(1.0, ge=0.0)
+    max_requests_per_tick: int = Field(2, ge=1)
+    send_image: bool = Field(
+        False,
+        description="attach the rendered evidence PNG (for VLM verifiers); off by default because "
+        "PNG bytes enter the request key and would tie replay to one PNG encoder build",
+    )
+    image_px: int = Field(256, ge=64, le=1024, description="side of the rendered evidence image")
+
+
+class TargetConfig(Section):
+    """Final robot–target assignment (approach poses, Hungarian)."""
+
+    approach_min_m: float = Field(0.45, ge=0.0)
+    approach_max_m: float = Field(0.9, gt=0.0)
+    arrive_m: float = Field(0.35, gt=0.0)
+    samples: int = Field(24, ge=4)
+
+
+class PlanningConfig(Section):
+    clearance_m: float = Field(0.2, ge=0.0)
+    node_spacing_m: float = Field(2.0, gt=0.0, description="panorama when this far from every node")
+    max_robots: int = Field(0, ge=0, description="0 = all robots; 1 = single-agent")
+    share_map: bool = True
+
+
+class PolicyConfig(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    field: FieldConfig = FieldConfig()
+    shortlist: ShortlistConfig = ShortlistConfig()
+    joint: JointConfig = JointConfig()
+    exploration: ExplorationConfig = ExplorationConfig()
+    verify: VerifyConfig = VerifyConfig()
+    target: TargetConfig = TargetConfig()
+    planning: PlanningConfig = PlanningConfig()
+
+
+class ConfigKeyError(ValueError):
+    """A ``--set`` key or value that the policy config does not accept."""
+
+
+def _parse_value(raw: str) -> Any:
+    low = raw.lower()
+    if low in ("true", "false"):
+        return low == "true"
+    for cast in (int, float):
+        try:
+            return cast(raw)
+        except ValueError:
+            pass
+    return raw
+
+
+def apply_overrides(cfg: PolicyConfig, overrides: dict[str, Any]) -> PolicyConfig:
+    """Apply dotted-key overrides; raise ``ConfigKeyError`` naming the bad key."""
+    data = cfg.model_dump()
+    for key, value in overrides.items():
+        parts = key.split(".")
+        node: Any = data
+        for i, p in enumerate(parts):
+            if not isinstance(node, dict) or p not in node:
+                valid = sorted(node) if isinstance(node, dict) else []
+                where = ".".join(parts[:i]) or "(top level)"
+                raise ConfigKeyError(f"unknown policy setting '{key}' (under {where} expected one of: {', '.join(valid)})")
+            if i == len(parts) - 1:
+                if isinstance(node[p], dict):
+                    raise ConfigKeyError(f"policy setting '{key}' is a section; name one of its fields")
+                node[p] = _parse_value(value) if isinstance(value, str) else value
+            else:
+                node = node[p]
+    try:
+        return PolicyConfig.model_validate(data)
+    except ValidationError as e:
+        err = e.errors()[0]
+        loc = ".".join(str(p) for p in err["loc"])
+        raise ConfigKeyError(f"policy setting '{loc}': {err['msg']}") from None
+
+
+def parse_set_options(items: tuple[str, ...] | list[str]) -> dict[str, str]:
+    out: dict[str, str] = {}
+    for item in items:
+        if "=" not in item:
+            raise ConfigKeyError(f"--set expects KEY=VALUE, got '{item}'")
+        k, v = item.split("=", 1)
+        out[k.strip()] = v.strip()
+    return out

@@ -1,0 +1,82 @@
+"""Folding instance masks into the online instance set ``I_t``.
+
+Each exact instance keeps its canonical category (the first one reported: a later
+disagreement is perception noise, not a new object) and ``P_live_j``, its map-frame
+point cache, voxelized at ``VOXEL_M`` so that it grows with surface area seen, not
+with the number of frames.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from engine.events.base import CameraIntrinsics, Pose
+from engine.reducers.geometry import backproject
+from engine.reducers.state import InstanceRecord, frozen_array
+
+VOXEL_M = 0.05
+PIXEL_STRIDE = 2
+MIN_PIXELS = 4
+
+
+def _voxelize(points: np.ndarray) -> np.ndarray:
+    keys = np.floor(points / VOXEL_M).astype(np.int64)
+    uniq = np.unique(keys, axis=0)
+    return ((uniq.astype(np.float64) + 0.5) * VOXEL_M).astype(np.float32)
+
+
+def fold_instances(
+    instances: dict[int, InstanceRecord],
+    depth_mm: np.ndarray,
+    ids: np.ndarray,
+    categories: dict[int, str],
+    camera: CameraIntrinsics,
+    pose: Pose,
+    robot: str,
+    tick: int,
+) -> dict[int, InstanceRecord]:
+    """A new instance dict with this frame's instances merged; the input is untouched."""
+    sub_ids = ids[::PIXEL_STRIDE, ::PIXEL_STRIDE]
+    present, counts = np.unique(sub_ids[sub_ids != 0], return_counts=True)
+    if present.size == 0:
+        return instances
+    pts, pix = backproject(depth_mm, camera, pose, mask=ids != 0, stride=PIXEL_STRIDE)
+    pix_ids = ids[pix[:, 0], pix[:, 1]]
+    out = dict(instances)
+    order = np.argsort(pix_ids, kind="stable")
+    pix_ids_sorted = pix_ids[order]
+    pts_sorted = pts[order]
+    for iid, count in zip(present.tolist(), counts.tolist(), strict=True):
+        if count < MIN_PIXELS:
+            continue
+        lo = np.searchsorted(pix_ids_sorted, iid, side="left")
+        hi = np.searchsorted(pix_ids_sorted, iid, side="right")
+        if hi <= lo:
+            continue
+        new_pts = _voxelize(pts_sorted[lo:hi])
+        old = out.get(iid)
+        if old is None:
+            category = categories.get(iid, "unknown")
+            out[iid] = InstanceRecord(
+                id=iid,
+                category=category,
+                points=frozen_array(new_pts),
+                n_obs=1,
+                first_tick=tick,
+                last_tick=tick,
+                observers=frozenset({robot}),
+                pixels=int(count),
+            )
+        else:
+            merged = _voxelize(np.concatenate([old.points, new_pts], axis=0))
+            out[iid] = InstanceRecord(
+                id=iid,
+                category=old.category,
+                points=frozen_array(merged),
+                n_obs=old.n_obs + 1,
+                first_tick=old.first_tick,
+                last_tick=tick,
+                observers=old.observers | {robot},
+                pixels=old.pixels + int(count),
+            )
+    return out

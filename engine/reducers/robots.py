@@ -1,0 +1,62 @@
+"""Robots: poses and camera from frames, odometry from actions, goals from decisions."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+from engine.events.types import (
+    ActionExecuted,
+    CommandIssued,
+    FrameObserved,
+    GoalsAssigned,
+    RobotStatusChanged,
+)
+from engine.reducers.instances import fold_instances
+from engine.reducers.occupancy import fold_frames
+from engine.reducers.state import MissionState
+
+TRAIL_STEP_M = 0.25
+
+
+def on_frame(state: MissionState, e: FrameObserved) -> MissionState:
+    robot = state.robot(e.robot)
+    trail = robot.trail
+    if not trail or (trail[-1][0] - e.pose.x) ** 2 + (trail[-1][1] - e.pose.y) ** 2 >= TRAIL_STEP_M**2:
+        trail = (*trail, (e.pose.x, e.pose.y))
+    robot = replace(robot, pose=e.pose, camera=e.camera, last_obs_tick=e.tick, trail=trail)
+    occ = state.occupancy
+    if occ is not None:
+        occ = fold_frames(occ, [(e.depth, e.camera, e.pose)], robot.index)
+    instances = fold_instances(state.instances, e.depth, e.instances, e.categories, e.camera, e.pose, e.robot, e.tick)
+    return replace(state.with_robot(robot), occupancy=occ, instances=instances)
+
+
+def on_action(state: MissionState, e: ActionExecuted) -> MissionState:
+    robot = state.robot(e.robot)
+    return state.with_robot(
+        replace(robot, distance=robot.distance + e.distance, collisions=robot.collisions + int(e.collided))
+    )
+
+
+def on_status(state: MissionState, e: RobotStatusChanged) -> MissionState:
+    robot = state.robot(e.robot)
+    status = {"faulted": "faulted", "stopped": "stopped"}.get(e.status, "active")
+    return state.with_robot(replace(robot, status=status))  # type: ignore[arg-type]
+
+
+def on_command(state: MissionState, e: CommandIssued) -> MissionState:
+    robot = state.robot(e.robot)
+    if e.kind == "waypoint":
+        robot = replace(robot, goal=e.waypoint, path=e.path, goal_tick=e.tick, goal_purpose=e.purpose)
+    elif e.kind == "panorama":
+        robot = replace(robot, last_panorama_tick=e.tick)
+    elif e.kind == "stop":
+        robot = replace(robot, goal=None, path=(), goal_task=None, goal_purpose="stop")
+    return state.with_robot(robot)
+
+
+def on_goals(state: MissionState, e: GoalsAssigned) -> MissionState:
+    s = replace(state, assignments=e.assignments, assignment_q=e.q_value)
+    for a in e.assignments:
+        s = s.with_robot(replace(s.robot(a.robot), goal_task=a.task))
+    return s

@@ -1,0 +1,292 @@
+"""The mission state: immutable values rebuilt from events by the reducers.
+
+Nothing here is a source of truth; everything is derivable from the log. Arrays are
+read-only (``flags.writeable = False``) so a policy or reducer that tries to mutate
+state in place fails loudly instead of corrupting replay.
+
+Paper names: occupancy map ``M_geo`` with ``X_free``/``X_unk``; instance set ``I_t``
+with point caches ``P_live_j``; topology ``G_t = (V_t, E_t)`` whose nodes keep pose,
+panorama evidence and visible instances ``I_n``; hypotheses ``h = (tau, id_tar, V_h, D_h)``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from typing import Any, Literal
+
+import numpy as np
+
+from engine.events.base import CameraIntrinsics, Pose
+from engine.events.types import Assignment, ModelRequested, TaskSpec, Waypoint
+
+UNKNOWN, FREE, OCCUPIED = -1, 0, 1
+
+
+def frozen_array(a: np.ndarray) -> np.ndarray:
+    """Mark an array read-only (copying only when it is someone else's writeable buffer)."""
+    if a.flags.writeable:
+        a.flags.writeable = False
+    return a
+
+
+@dataclass(frozen=True)
+class OccupancyMap:
+    """``M_geo``: int8 grid (-1 unknown, 0 free, 1 occupied); row = y, column = x.
+
+    ``seen_by`` is a uint8 bitmask per cell: bit ``i`` set once robot ``i`` observed it;
+    it is the teammate exploration history behind the reuse term ``R_i`` (Eq. 3).
+    """
+
+    origin_x: float
+    origin_y: float
+    resolution: float
+    grid: np.ndarray
+    seen_by: np.ndarray
+
+    @staticmethod
+    def empty(origin_x: float, origin_y: float, size_m: float, resolution: float) -> OccupancyMap:
+        n = int(math.ceil(size_m / resolution))
+        return OccupancyMap(
+            origin_x,
+            origin_y,
+            resolution,
+            frozen_array(np.full((n, n), UNKNOWN, dtype=np.int8)),
+            frozen_array(np.zeros((n, n), dtype=np.uint8)),
+        )
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return (int(self.grid.shape[0]), int(self.grid.shape[1]))
+
+    def to_cell(self, x: float, y: float) -> tuple[int, int]:
+        """(row, col) of a map-frame point (may lie outside the grid)."""
+        return (int(math.floor((y - self.origin_y) / self.resolution)), int(math.floor((x - self.origin_x) / self.resolution)))
+
+    def to_xy(self, row: int, col: int) -> tuple[float, float]:
+        """Centre of a cell in the map frame."""
+        return (self.origin_x + (col + 0.5) * self.resolution, self.origin_y + (row + 0.5) * self.resolution)
+
+    def inside(self, row: int, col: int) -> bool:
+        return 0 <= row < self.grid.shape[0] and 0 <= col < self.grid.shape[1]
+
+    def known_bounds(self, margin: int = 2) -> tuple[int, int, int, int]:
+        """(r0, r1, c0, c1) bounding box of known cells, grown by ``margin``; whole grid if none."""
+        known = self.grid != UNKNOWN
+        rows = np.flatnonzero(known.any(axis=1))
+        cols = np.flatnonzero(known.any(axis=0))
+        if rows.size == 0:
+            return (0, self.grid.shape[0], 0, self.grid.shape[1])
+        r0 = max(0, int(rows[0]) - margin)
+        r1 = min(self.grid.shape[0], int(rows[-1]) + 1 + margin)
+        c0 = max(0, int(cols[0]) - margin)
+        c1 = min(self.grid.shape[1], int(cols[-1]) + 1 + margin)
+        return (r0, r1, c0, c1)
+
+
+@dataclass(frozen=True)
+class InstanceRecord:
+    """One exact instance ``iota_j``: id, canonical category, geometry, observation history.
+
+    ``points`` is ``P_live_j``, the accumulated map-frame point cache (voxelized to
+    ``VOXEL_M`` so it stays bounded), float32 (K, 3).
+    """
+
+    id: int
+    category: str
+    points: np.ndarray
+    n_obs: int
+    first_tick: int
+    last_tick: int
+    observers: frozenset[str]
+    pixels: int = 0
+
+    @property
+    def bbox(self) -> tuple[float, float, float, float, float, float]:
+        lo = self.points.min(axis=0)
+        hi = self.points.max(axis=0)
+        return (float(lo[0]), float(lo[1]), float(lo[2]), float(hi[0]), float(hi[1]), float(hi[2]))
+
+    @property
+    def center(self) -> tuple[float, float, float]:
+        b = self.bbox
+        return ((b[0] + b[3]) / 2.0, (b[1] + b[4]) / 2.0, (b[2] + b[5]) / 2.0)
+
+
+@dataclass(frozen=True)
+class TopoNode:
+    """A topology node ``v_n``: pose, panorama evidence, visible instance set ``I_n``.
+
+    ``sectors`` maps instance id to the panorama view yaws (degrees, rounded) it was seen
+    in: the observed sectors ``D_h`` of hypotheses are drawn from them.
+    """
+
+    id: int
+    robot: str
+    tick: int
+    pose: Pose
+    visible: frozenset[int]
+    categories: tuple[str, ...]
+    sectors: tuple[tuple[int, tuple[int, ...]], ...]
+    text: str
+
+    def sector_map(self) -> dict[int, tuple[int, ...]]:
+        return dict(self.sectors)
+
+
+@dataclass(frozen=True)
+class Topology:
+    nodes: tuple[TopoNode, ...] = ()
+    edges: frozenset[tuple[int, int]] = frozenset()
+
+    def node(self, node_id: int) -> TopoNode:
+        return self.nodes[node_id]
+
+
+TaskStatus = Literal["open", "verified", "assigned", "closed"]
+
+
+@dataclass(frozen=True)
+class TaskState:
+    spec: TaskSpec
+    status: TaskStatus = "open"
+    instance: int | None = None
+    robot: str | None = None
+    approach: Waypoint | None = None
+    closed_tick: int | None = None
+    verified_tick: int | None = None
+
+
+HypothesisStatus = Literal["candidate", "uncertain", "verified", "rejected"]
+
+
+@dataclass(frozen=True)
+class Hypothesis:
+    """``h = (tau, id_tar, V_h, D_h)``, persistent across nodes and robots (Sec. III-E).
+
+    ``attempts`` counts non-transport verification attempts per node (at most three),
+    ``cooldown_until`` is the tick before which this hypothesis is not retried after a
+    non-transport failure (eight cycles); a YES is latched in ``status``.
+    """
+
+    task: str
+    target_id: int
+    nodes: tuple[int, ...] = ()
+    sectors: tuple[tuple[int, int], ...] = ()
+    status: HypothesisStatus = "candidate"
+    attempts: tuple[tuple[int, int], ...] = ()
+    cooldown_until: int = 0
+    last_answer: str | None = None
+    rejected_nodes: tuple[int, ...] = ()
+    uncertain_count: int = 0
+    in_flight: str | None = None
+
+    @property
+    def key(self) -> tuple[str, int]:
+        return (self.task, self.target_id)
+
+    def attempts_at(self, node: int) -> int:
+        return dict(self.attempts).get(node, 0)
+
+
+@dataclass(frozen=True)
+class RobotState:
+    id: str
+    index: int
+    pose: Pose
+    camera: CameraIntrinsics | None = None
+    status: Literal["active", "faulted", "stopped"] = "active"
+    last_obs_tick: int = 0
+    goal: Waypoint | None = None
+    goal_task: str | None = None
+    goal_purpose: str = ""
+    goal_tick: int = -1
+    path: tuple[tuple[float, float], ...] = ()
+    distance: float = 0.0
+    collisions: int = 0
+    trail: tuple[tuple[float, float], ...] = ()
+    last_panorama_tick: int = -1
+
+
+@dataclass(frozen=True)
+class ModelCache:
+    """Answers folded from ``ModelResponded``: text embeddings and pending requests."""
+
+    embeddings: dict[str, np.ndarray] = field(default_factory=dict)
+    pending: dict[str, ModelRequested] = field(default_factory=dict)
+    responses: dict[str, dict[str, Any]] = field(default_factory=dict)
+    tokens: int = 0
+    failures: int = 0
+
+
+@dataclass(frozen=True)
+class MissionState:
+    """The whole mission state. Reducers return a new one per event."""
+
+    tick: int = 0
+    seq: int = -1
+    started: bool = False
+    ended: bool = False
+    seed: int = 0
+    name: str = ""
+    instruction: str = ""
+    mission_tasks: tuple[TaskSpec, ...] = ()
+    budget_ticks: int = 0
+    #: the text embedder named in the mission: part of every embedding request, so that
+    #: answers of one model are never served for another
+    embedder: str = "minilm"
+    robots: tuple[RobotState, ...] = ()
+    occupancy: OccupancyMap | None = None
+    instances: dict[int, InstanceRecord] = field(default_factory=dict)
+    topology: Topology = Topology()
+    tasks: tuple[TaskState, ...] = ()
+    hypotheses: tuple[Hypothesis, ...] = ()
+    models: ModelCache = ModelCache()
+    assignments: tuple[Assignment, ...] = ()
+    assignment_q: float = 0.0
+    #: per-tick counter of policy rounds, so a policy knows which round it is in
+    round: int = 0
+    #: robots' node visits (robot, node) for "fresh nodes first"
+    verified_log: tuple[tuple[str, int, int], ...] = ()
+
+    def robot(self, robot_id: str) -> RobotState:
+        for r in self.robots:
+            if r.id == robot_id:
+                return r
+        raise KeyError(robot_id)
+
+    def task(self, task_id: str) -> TaskState:
+        for t in self.tasks:
+            if t.spec.id == task_id:
+                return t
+        raise KeyError(task_id)
+
+    @property
+    def open_tasks(self) -> tuple[TaskState, ...]:
+        """``T_act``: tasks not yet closed."""
+        return tuple(t for t in self.tasks if t.status != "closed")
+
+    def with_robot(self, robot: RobotState) -> MissionState:
+        return replace(self, robots=tuple(robot if r.id == robot.id else r for r in self.robots))
+
+    def with_task(self, task: TaskState) -> MissionState:
+        return replace(self, tasks=tuple(task if t.spec.id == task.spec.id else t for t in self.tasks))
+
+    def hypothesis(self, task: str, target_id: int) -> Hypothesis | None:
+        for h in self.hypotheses:
+            if h.task == task and h.target_id == target_id:
+                return h
+        return None
+
+    def with_hypothesis(self, h: Hypothesis) -> MissionState:
+        found = False
+        out = []
+        for old in self.hypotheses:
+            if old.key == h.key:
+                out.append(h)
+                found = True
+            else:
+                out.append(old)
+        if not found:
+            out.append(h)
+        return replace(self, hypotheses=tuple(out))

@@ -1,0 +1,243 @@
+"""The mission loop of DESIGN.md: adapter events in, policy decisions out, all logged.
+
+```
+adapter.start(mission) -> events
+loop per tick:
+    record(event): log.append(e); state = reduce(state, e)
+    round r = 0, 1, ...: record(PolicyInvoked(r)); decisions = policy.decide(state)
+        model requests -> gateway -> ModelResponded (recorded); next round
+    commands of the tick -> adapter.execute(commands, tick + 1) -> observation events
+```
+
+Every round's decisions carry the tick they were made at. The writer flushes once per
+tick. ``MissionEnded`` closes the log with the outcome (engine view, plus the
+adapter's ground-truth score where it has one).
+"""
+
+from __future__ import annotations
+
+import hashlib
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from engine.adapter import Adapter, Scorer
+from engine.events.base import Event
+from engine.events.log import LogWriter
+from engine.events.types import (
+    CommandIssued,
+    FrameObserved,
+    MissionEnded,
+    MissionStarted,
+    ModelRequested,
+    PanoramaCaptured,
+    PolicyInvoked,
+)
+from engine.gateway import Gateway
+from engine.hashing import state_hash
+from engine.mission import Mission
+from engine.policies.base import Policy
+from engine.reducers import reduce
+from engine.reducers.state import MissionState
+from engine.version import ENGINE_VERSION
+
+#: at most this many policy rounds per tick (each round may ask models something)
+MAX_ROUNDS = 4
+
+
+class Recorder:
+    """Stamps ``seq``, appends to the log, folds into the state and the run digest."""
+
+    def __init__(self, writer: LogWriter | None = None, state: MissionState | None = None, seq: int = 0):
+        self.writer = writer
+        self.state = state if state is not None else MissionState()
+        self.seq = seq
+        self.digest = hashlib.sha256()
+        #: light events (no images) kept for scoring and outcomes
+        self.light: list[Event] = []
+        self.count = 0
+
+    def record(self, event: Event) -> Event:
+        e = event.model_copy(update={"seq": self.seq})
+        self.seq += 1
+        if self.writer is not None:
+            self.writer.append(e)
+        e.digest_into(self.digest)
+        self.state = reduce(self.state, e)
+        if not isinstance(e, FrameObserved | PanoramaCaptured):
+            self.light.append(e)
+        self.count += 1
+        return e
+
+    def flush(self) -> None:
+        if self.writer is not None:
+            self.writer.flush()
+
+
+@dataclass
+class RunResult:
+    log_path: str | None
+    digest: str
+    outcome: dict[str, Any]
+    ticks: int
+    events: int
+    reason: str
+    state: MissionState
+    tick_hashes: list[str] = field(default_factory=list)
+
+
+def engine_outcome(state: MissionState) -> dict[str, Any]:
+    """What the engine itself knows: per task, who closed it and when."""
+    return {
+        "tasks": {
+            t.spec.id: {
+                "status": t.status,
+                "closed_by": t.robot if t.status == "closed" else None,
+                "tick": t.closed_tick,
+                "instance": t.instance,
+                "relational": t.spec.relational,
+            }
+            for t in state.tasks
+        },
+        "ticks": state.tick,
+        "tokens": state.models.tokens,
+    }
+
+
+def normalize_decisions(decisions: Sequence[Event], tick: int) -> list[Event]:
+    return [d.model_copy(update={"tick": tick, "source": "engine"}) for d in decisions]
+
+
+def decide_rounds(
+    recorder: Recorder, policy: Policy, gateway: Gateway, tick: int
+) -> list[CommandIssued]:
+    """Run the policy's rounds for one tick; return the commands for the adapter."""
+    commands: list[CommandIssued] = []
+    for rnd in range(MAX_ROUNDS):
+        recorder.record(PolicyInvoked(tick=tick, round=rnd))
+        decisions = normalize_decisions(policy.decide(recorder.state), tick)
+        requests: list[ModelRequested] = []
+        for d in decisions:
+            recorder.record(d)
+            if isinstance(d, ModelRequested):
+                requests.append(d)
+            elif isinstance(d, CommandIssued):
+                commands.append(d)
+        if not requests:
+            break
+        for req in requests:
+            recorder.record(gateway.resolve(req, tick))
+    return commands
+
+
+def mission_done(state: MissionState) -> bool:
+    return bool(state.tasks) and all(t.status == "closed" for t in state.tasks)
+
+
+def run_mission(
+    mission: Mission,
+    adapter: Adapter,
+    policy: Policy,
+    gateway: Gateway,
+    out: str | Path | None = None,
+    ticks: int | None = None,
+    on_tick: Callable[[MissionState], None] | None = None,
+    keep_tick_hashes: bool = False,
+    models_info: dict[str, Any] | None = None,
+) -> RunResult:
+    """Run a mission closed-loop; the log (if ``out``) alone suffices to replay it."""
+    budget = min(ticks, mission.budget_ticks) if ticks is not None else mission.budget_ticks
+    writer = (
+        LogWriter(
+            out,
+            metadata={
+                "engine_version": ENGINE_VERSION,
+                "mission": mission.name,
+                "seed": str(mission.seed),
+                "preset": policy.preset,
+            },
+        )
+        if out is not None
+        else None
+    )
+    rec = Recorder(writer)
+    hashes: list[str] = []
+    reason = "budget"
+    tick = 0
+    try:
+        rec.record(
+            MissionStarted(
+                tick=0,
+                mission=mission.model_dump(mode="json"),
+                policy=policy.config.model_dump(mode="json"),
+                preset=policy.preset,
+                engine_version=ENGINE_VERSION,
+                seed=mission.seed,
+                models=models_info or {},
+            )
+        )
+        for e in adapter.start(mission):
+            rec.record(e)
+        while True:
+            commands = decide_rounds(rec, policy, gateway, tick)
+            rec.flush()
+            if keep_tick_hashes:
+                hashes.append(state_hash(rec.state))
+            if on_tick is not None:
+                on_tick(rec.state)
+            if mission_done(rec.state):
+                reason = "tasks_closed"
+                break
+            if tick + 1 >= budget:
+                reason = "budget"
+                break
+            tick += 1
+            for e in adapter.execute(commands, tick):
+                rec.record(e)
+    except KeyboardInterrupt:
+        reason = "interrupted"
+        _end(rec, mission, adapter, reason, tick, error="interrupted by user")
+        _close(rec, adapter)
+        raise
+    except Exception as exc:
+        reason = "fault"
+        _end(rec, mission, adapter, reason, tick, error=f"{type(exc).__name__}: {exc}")
+        _close(rec, adapter)
+        raise
+    outcome = _end(rec, mission, adapter, reason, tick)
+    _close(rec, adapter)
+    return RunResult(
+        log_path=str(out) if out is not None else None,
+        digest=rec.digest.hexdigest(),
+        outcome=outcome,
+        ticks=tick,
+        events=rec.count,
+        reason=reason,
+        state=rec.state,
+        tick_hashes=hashes,
+    )
+
+
+def _end(rec: Recorder, mission: Mission, adapter: Adapter, reason: str, tick: int, error: str | None = None) -> dict[str, Any]:
+    outcome = engine_outcome(rec.state)
+    if error:
+        outcome["error"] = error
+    if isinstance(adapter, Scorer) and mission.ground_truth is not None:
+        try:
+            outcome["score"] = adapter.score(mission, rec.light)
+        except Exception as e:  # scoring must not lose the log
+            outcome["score_error"] = f"{type(e).__name__}: {e}"
+    try:
+        rec.record(MissionEnded(tick=tick, reason=reason, outcome=outcome))  # type: ignore[arg-type]
+    except Exception:
+        pass
+    return outcome
+
+
+def _close(rec: Recorder, adapter: Adapter) -> None:
+    try:
+        adapter.close()
+    finally:
+        if rec.writer is not None:
+            rec.writer.close()
