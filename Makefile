@@ -19,8 +19,14 @@ demo: $(STAMP)
 	$(BIN)/corelnav run missions/demo.json --out runs/demo.mcap
 	$(BIN)/corelnav replay runs/demo.mcap --check
 
+MCAP_CHECK := tools/mcap-check/node_modules/.installed
+$(MCAP_CHECK): tools/mcap-check/package.json
+	@if command -v npm >/dev/null 2>&1; then \
+	  (cd tools/mcap-check && npm ci --silent --no-audit --no-fund) && touch $(MCAP_CHECK); \
+	else echo "npm not found: the @mcap/core interop test will be skipped"; fi
+
 ## test: lint, type-check and the whole test suite
-test: $(STAMP)
+test: $(STAMP) $(MCAP_CHECK)
 	$(BIN)/ruff check engine adapters corelnav tests benchmarks
 	$(BIN)/mypy engine adapters corelnav
 	$(BIN)/python -m pytest -q -p no:cacheprovider tests; rc=$$?; \

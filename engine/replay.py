@@ -85,8 +85,13 @@ def replay(
     stop_at_divergence: bool = True,
     until_tick: int | None = None,
     on_event: Callable[[MissionState, Event], None] | None = None,
+    parent_policy: Policy | None = None,
+    fork_tick: int = 0,
 ) -> ReplayResult:
-    """Fold ``events``; with a policy, check every recorded decision batch."""
+    """Fold ``events``; with a policy, check every recorded decision batch.
+
+    A what-if fork's decisions before ``fork_tick`` were made by ``parent_policy``.
+    """
     state = MissionState()
     h = hashlib.sha256()
     divergence: Divergence | None = None
@@ -106,7 +111,8 @@ def replay(
         if policy is None or divergence is not None or not isinstance(e, PolicyInvoked):
             continue
         recorded = _recorded_batch(events, i + 1)
-        expected = normalize_decisions(policy.decide(state), e.tick)
+        decider = parent_policy if (parent_policy is not None and e.tick < fork_tick) else policy
+        expected = normalize_decisions(decider.decide(state), e.tick)
         checked += 1
         for k in range(max(len(recorded), len(expected))):
             rec = recorded[k] if k < len(recorded) else None

@@ -135,6 +135,26 @@ def mission_done(state: MissionState) -> bool:
     return bool(state.tasks) and all(t.status == "closed" for t in state.tasks)
 
 
+def open_writer(out: str | Path | None, mission: Mission, preset: str, extra: dict[str, str] | None = None) -> LogWriter | None:
+    if out is None:
+        return None
+    meta = {"engine_version": ENGINE_VERSION, "mission": mission.name, "seed": str(mission.seed), "preset": preset}
+    meta.update(extra or {})
+    return LogWriter(out, metadata=meta)
+
+
+def mission_started(mission: Mission, policy: Policy, models_info: dict[str, Any] | None = None) -> MissionStarted:
+    return MissionStarted(
+        tick=0,
+        mission=mission.model_dump(mode="json"),
+        policy=policy.config.model_dump(mode="json"),
+        preset=policy.preset,
+        engine_version=ENGINE_VERSION,
+        seed=mission.seed,
+        models=models_info or {},
+    )
+
+
 def run_mission(
     mission: Mission,
     adapter: Adapter,
@@ -147,38 +167,36 @@ def run_mission(
     models_info: dict[str, Any] | None = None,
 ) -> RunResult:
     """Run a mission closed-loop; the log (if ``out``) alone suffices to replay it."""
-    budget = min(ticks, mission.budget_ticks) if ticks is not None else mission.budget_ticks
-    writer = (
-        LogWriter(
-            out,
-            metadata={
-                "engine_version": ENGINE_VERSION,
-                "mission": mission.name,
-                "seed": str(mission.seed),
-                "preset": policy.preset,
-            },
-        )
-        if out is not None
-        else None
-    )
-    rec = Recorder(writer)
-    hashes: list[str] = []
-    reason = "budget"
-    tick = 0
-    try:
-        rec.record(
-            MissionStarted(
-                tick=0,
-                mission=mission.model_dump(mode="json"),
-                policy=policy.config.model_dump(mode="json"),
-                preset=policy.preset,
-                engine_version=ENGINE_VERSION,
-                seed=mission.seed,
-                models=models_info or {},
-            )
-        )
+    rec = Recorder(open_writer(out, mission, policy.preset))
+
+    def prologue() -> None:
+        rec.record(mission_started(mission, policy, models_info))
         for e in adapter.start(mission):
             rec.record(e)
+
+    return run_loop(rec, mission, adapter, policy, gateway, out, 0, ticks, prologue, on_tick, keep_tick_hashes)
+
+
+def run_loop(
+    rec: Recorder,
+    mission: Mission,
+    adapter: Adapter,
+    policy: Policy,
+    gateway: Gateway,
+    out: str | Path | None,
+    start_tick: int,
+    ticks: int | None,
+    prologue: Callable[[], None],
+    on_tick: Callable[[MissionState], None] | None = None,
+    keep_tick_hashes: bool = False,
+) -> RunResult:
+    """The loop from ``start_tick`` on; ``prologue`` records what precedes it."""
+    budget = min(ticks, mission.budget_ticks) if ticks is not None else mission.budget_ticks
+    hashes: list[str] = []
+    reason = "budget"
+    tick = start_tick
+    try:
+        prologue()
         while True:
             commands = decide_rounds(rec, policy, gateway, tick)
             rec.flush()

@@ -35,7 +35,7 @@ class ShortlistConfig(Section):
     w_b: float = 0.8
     w_a: float = 0.5
     w_h: float = 0.3
-    scale_gain_cells: float = Field(400.0, gt=0.0)
+    scale_gain_cells: float = Field(3000.0, gt=0.0, description="typical G_i (map cells; one 5 m view ~ 3000)")
     scale_actions: float = Field(60.0, gt=0.0)
     rollout_len_m: float = Field(1.5, ge=0.0)
     rollout_samples: int = Field(3, ge=1)
@@ -70,12 +70,19 @@ class JointConfig(Section):
     scale_sep_m: float = Field(8.0, gt=0.0)
     exact_max_tuples: int = Field(4096, ge=1, description="exhaustive search up to this many tuples")
     beam_width: int = Field(64, ge=1)
+    scale_gain_cells: float = Field(3000.0, gt=0.0, description="typical G_union per robot (map cells)")
+    scale_actions: float = Field(120.0, gt=0.0, description="typical A_sum (primitives, whole team)")
+    scale_o: float = Field(1.0, gt=0.0, description="typical <O>")
+    scale_reuse: float = Field(1.0, gt=0.0, description="typical <R>")
+    sep_cap_m: float = Field(8.0, gt=0.0, description="d_geo saturates here (bounded Dijkstra)")
+    conflict_cell_m: float = Field(0.5, gt=0.0, description="corridor cells for the conflict C")
+    prev_match_m: float = Field(1.0, ge=0.0, description="a previous goal is still valid if a feasible frontier lies this close")
 
 
 class ExplorationConfig(Section):
     """Which exploration strategy and how often it replans."""
 
-    strategy: Literal["corelnav", "greedy", "cost_utility", "no_joint", "llm_frontiers"] = "corelnav"
+    strategy: Literal["corelnav", "greedy", "cost_utility", "no_joint"] = "corelnav"
     replan_every: int = Field(8, ge=1)
     cost_utility_beta: float = Field(1.0, ge=0.0, description="Julia et al. path-cost weight")
     goal_reached_m: float = Field(0.5, gt=0.0)

@@ -28,7 +28,10 @@ def on_candidate(state: MissionState, e: CandidateProposed) -> MissionState:
     if 0 <= e.node < len(state.topology.nodes):
         for yaw in state.topology.node(e.node).sector_map().get(e.target_id, ()):
             sectors.add((e.node, yaw))
-    return state.with_hypothesis(replace(h, nodes=nodes, sectors=tuple(sorted(sectors))))
+    status = h.status
+    if status == "rejected" and e.node not in h.rejected_nodes:
+        status = "candidate"  # NO rejects only node proposals: a fresh node revives the hypothesis
+    return state.with_hypothesis(replace(h, nodes=nodes, sectors=tuple(sorted(sectors)), status=status))
 
 
 def on_verify_requested(state: MissionState, e: ModelRequested) -> MissionState:

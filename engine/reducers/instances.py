@@ -66,6 +66,7 @@ def fold_instances(
                 last_tick=tick,
                 observers=frozenset({robot}),
                 pixels=int(count),
+                bounds=InstanceRecord.bounds_of(new_pts),
             )
         else:
             merged = _voxelize(np.concatenate([old.points, new_pts], axis=0))
@@ -78,5 +79,6 @@ def fold_instances(
                 last_tick=tick,
                 observers=old.observers | {robot},
                 pixels=old.pixels + int(count),
+                bounds=InstanceRecord.bounds_of(merged),
             )
     return out

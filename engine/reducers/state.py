@@ -100,12 +100,24 @@ class InstanceRecord:
     last_tick: int
     observers: frozenset[str]
     pixels: int = 0
+    #: axis-aligned bounds of ``points`` (xmin, ymin, zmin, xmax, ymax, zmax), kept
+    #: with the cache because every field and verifier query needs them
+    bounds: tuple[float, float, float, float, float, float] | None = None
+
+    def __post_init__(self) -> None:
+        if self.bounds is None:
+            object.__setattr__(self, "bounds", InstanceRecord.bounds_of(self.points))
+
+    @staticmethod
+    def bounds_of(points: np.ndarray) -> tuple[float, float, float, float, float, float]:
+        lo = points.min(axis=0)
+        hi = points.max(axis=0)
+        return (float(lo[0]), float(lo[1]), float(lo[2]), float(hi[0]), float(hi[1]), float(hi[2]))
 
     @property
     def bbox(self) -> tuple[float, float, float, float, float, float]:
-        lo = self.points.min(axis=0)
-        hi = self.points.max(axis=0)
-        return (float(lo[0]), float(lo[1]), float(lo[2]), float(hi[0]), float(hi[1]), float(hi[2]))
+        assert self.bounds is not None
+        return self.bounds
 
     @property
     def center(self) -> tuple[float, float, float]:

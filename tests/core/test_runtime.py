@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from conftest import ScriptedPolicy, WallAdapter, wall_mission
+from core_doubles import ScriptedPolicy, WallAdapter, wall_mission
 
 from adapters.models.embedders import HashingEmbedder
 from engine.events.log import log_digest, read_log
@@ -44,7 +44,7 @@ def test_same_mission_twice_gives_the_same_digest(tmp_path: Path) -> None:
 def test_digest_is_stable_across_processes_and_hash_seeds(tmp_path: Path) -> None:
     code = (
         "import sys; sys.path.insert(0, sys.argv[1]);"
-        "from conftest import *; from engine.gateway import Gateway; from engine.runtime import run_mission;"
+        "from core_doubles import *; from engine.gateway import Gateway; from engine.runtime import run_mission;"
         "from adapters.models.embedders import HashingEmbedder;"
         "print(run_mission(wall_mission(), WallAdapter(), ScriptedPolicy(), Gateway([HashingEmbedder()])).digest)"
     )

@@ -11,7 +11,6 @@ import math
 from collections.abc import Sequence
 
 import numpy as np
-import pytest
 
 from engine.events.base import CameraIntrinsics, Event, Pose
 from engine.events.types import ActionExecuted, CommandIssued, FrameObserved, TasksRegistered, TaskSpec
@@ -96,8 +95,3 @@ def wall_mission(n_robots: int = 2, budget: int = 12) -> Mission:
         budget_ticks=budget,
         models={"embedder": "hash"},
     )
-
-
-@pytest.fixture
-def mission() -> Mission:
-    return wall_mission()

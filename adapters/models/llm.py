@@ -1,0 +1,364 @@
+"""OpenAI-compatible chat providers: the VLM relation verifier (Eq. 5) and an LLM parser.
+
+Works with any ``/v1/chat/completions`` endpoint (DashScope's Qwen compatible mode,
+vLLM, Ollama) using only the standard library. Configured by ``engine.mission.LLMSpec``.
+
+Failure classes (what the gateway records):
+
+* **transport** (``transport_failure=True``): timeouts, connection errors, HTTP 429 and
+  5xx, retried ``max_retries`` times with exponential backoff
+  ``backoff_s * 2**attempt`` (or the server's ``Retry-After`` when longer); the
+  question was never answered, so it consumes no verification attempt.
+* **answer** (``ok=False``, not transport): other HTTP errors (400, 401, 404 ...),
+  malformed JSON, or JSON that violates the schema.
+
+The API key is read from ``os.environ[api_key_env]`` at call time, sent only in the
+``Authorization`` header and scrubbed from every error text; it never enters a
+payload, an error or the usage. Sleeping and the clock are injectable for tests.
+"""
+
+from __future__ import annotations
+
+import http.client
+import json
+import os
+import re
+import socket
+import time
+import urllib.error
+import urllib.request
+from collections import deque
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+from engine.events.types import PREDICATE_ARITY, Clause, TaskSpec
+from engine.gateway import ProviderAnswer
+from engine.mission import LLMSpec
+from engine.vocabulary import CATEGORIES, UnknownCategory, canonical_category
+
+ANSWERS = ("YES", "NO", "UNCERTAIN")
+_FENCE = re.compile(r"^\s*```(?:json|JSON)?\s*\n?(.*?)\n?\s*```\s*$", re.DOTALL)
+
+
+class SchemaError(ValueError):
+    """A model reply that is not the JSON object the schema asks for."""
+
+
+@dataclass
+class ChatResult:
+    ok: bool
+    content: str = ""
+    usage: dict[str, int] = field(default_factory=dict)
+    error: str | None = None
+    transport_failure: bool = False
+
+
+def _usage(obj: Any) -> dict[str, int]:
+    out: dict[str, int] = {}
+    if isinstance(obj, Mapping):
+        for k in ("prompt_tokens", "completion_tokens", "total_tokens"):
+            v = obj.get(k)
+            if isinstance(v, int) and not isinstance(v, bool):
+                out[k] = v
+    return out
+
+
+class ChatClient:
+    """Minimal ``/chat/completions`` client with retries, backoff and a rate limit."""
+
+    def __init__(
+        self,
+        spec: LLMSpec,
+        sleep: Callable[[float], None] = time.sleep,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.spec = spec
+        self.sleep = sleep
+        self.clock = clock
+        self._sent: deque[float] = deque()
+        self.attempts = 0
+
+    # -------------------------------------------------------------- helpers
+    def _key(self) -> str:
+        return os.environ.get(self.spec.api_key_env, "")
+
+    def _scrub(self, text: str) -> str:
+        key = self._key()
+        return text.replace(key, "***") if key else text
+
+    def _throttle(self) -> None:
+        limit = self.spec.max_requests_per_minute
+        if limit <= 0:
+            return
+        now = self.clock()
+        while self._sent and now - self._sent[0] >= 60.0:
+            self._sent.popleft()
+        if len(self._sent) >= limit:
+            self.sleep(60.0 - (now - self._sent[0]))
+            now = self.clock()
+            while self._sent and now - self._sent[0] >= 60.0:
+                self._sent.popleft()
+        self._sent.append(now)
+
+    def _post(self, body: dict[str, Any]) -> tuple[int, bytes, dict[str, str]]:
+        """One HTTP POST; raises ``OSError``/``http.client.HTTPException`` on transport errors."""
+        url = self.spec.base_url.rstrip("/") + "/chat/completions"
+        headers = {"Content-Type": "application/json", "Accept": "application/json"}
+        key = self._key()
+        if key:
+            headers["Authorization"] = f"Bearer {key}"
+        req = urllib.request.Request(url, data=json.dumps(body).encode(), headers=headers, method="POST")
+        try:
+            with urllib.request.urlopen(req, timeout=self.spec.timeout_s) as resp:
+                return int(resp.status), resp.read(), dict(resp.headers.items())
+        except urllib.error.HTTPError as e:
+            data = e.read() if e.fp is not None else b""
+            return int(e.code), data, dict(e.headers.items()) if e.headers else {}
+
+    # -------------------------------------------------------------- entry point
+    def complete(self, messages: list[dict[str, Any]], json_mode: bool = True) -> ChatResult:
+        body: dict[str, Any] = {"model": self.spec.model, "messages": messages, "temperature": 0}
+        if json_mode:
+            body["response_format"] = {"type": "json_object"}
+        last = "no attempt made"
+        dropped_format = False
+        attempt = 0
+        while attempt <= self.spec.max_retries:
+            self._throttle()
+            self.attempts += 1
+            retry_after = 0.0
+            try:
+                status, data, headers = self._post(body)
+            except TimeoutError as e:
+                last = f"timeout after {self.spec.timeout_s}s ({type(e).__name__})"
+            except (urllib.error.URLError, http.client.HTTPException, OSError) as e:
+                reason = getattr(e, "reason", e)
+                kind = "timeout" if isinstance(reason, TimeoutError | socket.timeout) else "connection error"
+                last = f"{kind}: {type(e).__name__}: {reason}"
+            else:
+                if status == 200:
+                    return self._success(data)
+                text = data[:300].decode("utf-8", "replace")
+                if status == 429 or status >= 500:
+                    last = f"HTTP {status}: {text}"
+                    retry_after = _retry_after(headers)
+                elif status == 400 and "response_format" in body and not dropped_format:
+                    # some servers reject response_format: ask again without it (free retry)
+                    body.pop("response_format")
+                    dropped_format = True
+                    continue
+                else:
+                    return ChatResult(ok=False, error=self._scrub(f"HTTP {status}: {text}"))
+            if attempt < self.spec.max_retries:
+                self.sleep(max(self.spec.backoff_s * (2**attempt), retry_after))
+            attempt += 1
+        return ChatResult(
+            ok=False,
+            error=self._scrub(f"gave up after {self.spec.max_retries + 1} tries: {last}"),
+            transport_failure=True,
+        )
+
+    def _success(self, data: bytes) -> ChatResult:
+        try:
+            obj = json.loads(data.decode("utf-8"))
+            content = obj["choices"][0]["message"]["content"]
+        except (ValueError, KeyError, IndexError, TypeError) as e:
+            return ChatResult(ok=False, error=self._scrub(f"malformed chat completion: {type(e).__name__}: {e}"))
+        usage = _usage(obj.get("usage")) if isinstance(obj, dict) else {}
+        if isinstance(content, list):  # some servers return content parts
+            content = "".join(str(p.get("text", "")) for p in content if isinstance(p, Mapping))
+        if not isinstance(content, str):
+            return ChatResult(ok=False, usage=usage, error="chat completion content is not text")
+        return ChatResult(ok=True, content=content, usage=usage)
+
+
+def _retry_after(headers: Mapping[str, str]) -> float:
+    for k, v in headers.items():
+        if k.lower() == "retry-after":
+            try:
+                return min(float(v), 60.0)
+            except ValueError:
+                return 0.0
+    return 0.0
+
+
+def extract_json(text: str) -> dict[str, Any]:
+    """The JSON object in a reply: code fences stripped, else the outermost ``{...}``."""
+    t = text.strip()
+    m = _FENCE.match(t)
+    if m:
+        t = m.group(1).strip()
+    try:
+        obj = json.loads(t)
+    except ValueError:
+        a, b = t.find("{"), t.rfind("}")
+        if a < 0 or b <= a:
+            raise SchemaError(f"reply is not JSON: {text[:120]!r}") from None
+        try:
+            obj = json.loads(t[a : b + 1])
+        except json.JSONDecodeError as e:
+            raise SchemaError(f"reply is not valid JSON ({e.msg}): {text[:120]!r}") from None
+    if not isinstance(obj, dict):
+        raise SchemaError("reply JSON is not an object")
+    return obj
+
+
+def _as_int(v: Any, what: str) -> int:
+    if isinstance(v, bool):
+        raise SchemaError(f"{what} must be an integer id")
+    if isinstance(v, int):
+        return v
+    if isinstance(v, str) and v.strip().lstrip("-").isdigit():
+        return int(v.strip())
+    raise SchemaError(f"{what} must be an integer id, got {v!r}")
+
+
+def validate_verdict(obj: Mapping[str, Any]) -> dict[str, Any]:
+    """Eq. 5 schema: ``{"answer", "target_id", "clauses": [{"rho", "support_ids", "verdict"}]}``."""
+    answer = str(obj.get("answer", "")).strip().upper()
+    if answer not in ANSWERS:
+        raise SchemaError(f"answer must be one of {ANSWERS}, got {obj.get('answer')!r}")
+    if "target_id" not in obj:
+        raise SchemaError("missing target_id")
+    target = _as_int(obj["target_id"], "target_id")
+    raw = obj.get("clauses", [])
+    if not isinstance(raw, list):
+        raise SchemaError("clauses must be a list")
+    clauses = []
+    for c in raw:
+        if not isinstance(c, Mapping) or not isinstance(c.get("rho"), str):
+            raise SchemaError("each clause needs a string rho")
+        verdict = str(c.get("verdict", "")).strip().upper()
+        if verdict not in ANSWERS:
+            raise SchemaError(f"clause {c['rho']} verdict must be one of {ANSWERS}")
+        ids = c.get("support_ids", [])
+        if not isinstance(ids, list):
+            raise SchemaError(f"clause {c['rho']} support_ids must be a list")
+        clauses.append({"rho": c["rho"], "support_ids": [_as_int(i, "support id") for i in ids], "verdict": verdict})
+    return {"answer": answer, "target_id": target, "clauses": clauses}
+
+
+VERIFY_SYSTEM = (
+    "You verify spatial relations for a navigating robot team. You get a top-down evidence "
+    "map (black = outside the region, grey = unknown, light = free, dark = occupied; each "
+    "object's points are drawn and labelled 'id:category'; the candidate target is red) and "
+    "a table of object instances with exact integer ids, map-frame boxes in metres "
+    "[xmin, ymin, zmin, xmax, ymax, zmax] and height ranges. Decide whether the candidate "
+    "target satisfies every clause, binding each clause to exact support ids from the table "
+    "(ordered as the clause's support categories). Answer UNCERTAIN when a required support "
+    "is not in the evidence. Reply with JSON only: "
+    '{"answer": "YES"|"NO"|"UNCERTAIN", "target_id": <int>, "clauses": '
+    '[{"rho": <clause id>, "support_ids": [<int>, ...], "verdict": "YES"|"NO"|"UNCERTAIN"}]}'
+)
+
+
+def verify_messages(payload: Mapping[str, Any]) -> list[dict[str, Any]]:
+    task = TaskSpec.model_validate(payload["task"])
+    lines = [
+        f"Instruction: {task.text}",
+        f"Candidate target: id {int(payload['target_id'])} ({task.target})",
+        "Clauses:",
+    ]
+    for cl in task.clauses:
+        lines.append(f"- rho={cl.rho}: {cl.predicate}({task.target}, {', '.join(cl.supports)})")
+    lines.append("Instances (id, category, bbox, z_range):")
+    for r in payload.get("instances", []):
+        lines.append(f"- {r['id']} {r['category']} bbox={r['bbox']} z={r.get('z_range')}{' [TARGET]' if r.get('target') else ''}")
+    content: list[dict[str, Any]] = [{"type": "text", "text": "\n".join(lines)}]
+    img = payload.get("image_png_b64")
+    if isinstance(img, str) and img:
+        content.append({"type": "image_url", "image_url": {"url": "data:image/png;base64," + img}})
+    return [{"role": "system", "content": VERIFY_SYSTEM}, {"role": "user", "content": content}]
+
+
+class LLMVerifier:
+    """``verify_relation`` provider backed by an OpenAI-compatible VLM."""
+
+    name = "llm"
+    deterministic = False
+
+    def __init__(self, spec: LLMSpec, sleep: Callable[[float], None] = time.sleep, clock: Callable[[], float] = time.monotonic):
+        self.client = ChatClient(spec, sleep=sleep, clock=clock)
+
+    def handles(self, kind: str) -> bool:
+        return kind == "verify_relation"
+
+    def call(self, kind: str, payload: dict[str, Any]) -> ProviderAnswer:
+        try:
+            messages = verify_messages(payload)
+        except (KeyError, TypeError, ValueError) as e:
+            return ProviderAnswer(ok=False, error=f"bad verify_relation payload: {type(e).__name__}: {e}")
+        res = self.client.complete(messages)
+        if not res.ok:
+            return ProviderAnswer(ok=False, error=res.error, transport_failure=res.transport_failure, usage=res.usage)
+        try:
+            answer = validate_verdict(extract_json(res.content))
+        except SchemaError as e:
+            return ProviderAnswer(ok=False, error=self.client._scrub(f"schema violation: {e}"), usage=res.usage)
+        return ProviderAnswer(ok=True, payload=answer, usage=res.usage)
+
+
+PARSE_SYSTEM = (
+    "You turn a robot-team navigation instruction into tasks. Each task has a target object "
+    "category and zero or more spatial clauses. Categories: "
+    + ", ".join(CATEGORIES)
+    + ". Predicates (number of supports): "
+    + ", ".join(f"{p} ({n})" for p, n in PREDICATE_ARITY.items())
+    + '. Reply with JSON only: {"tasks": [{"text": <the instruction span>, "target": <category>, '
+    '"clauses": [{"predicate": <predicate>, "supports": [<category>, ...]}]}]}'
+)
+
+
+def tasks_from_reply(obj: Mapping[str, Any]) -> list[dict[str, Any]]:
+    """Canonical ``TaskSpec`` dumps from an LLM parse (ids ``t0..``, clause ids ``c0..``)."""
+    raw = obj.get("tasks")
+    if not isinstance(raw, list) or not raw:
+        raise SchemaError("reply needs a non-empty 'tasks' list")
+    out = []
+    for i, t in enumerate(raw):
+        if not isinstance(t, Mapping) or not isinstance(t.get("target"), str):
+            raise SchemaError(f"task {i} needs a string 'target'")
+        try:
+            target = canonical_category(t["target"])
+            clauses = []
+            for k, c in enumerate(t.get("clauses") or []):
+                pred = str(c.get("predicate", "")).strip().lower().replace(" ", "_")
+                if pred not in PREDICATE_ARITY:
+                    raise SchemaError(f"task {i} clause {k}: unknown predicate {c.get('predicate')!r}")
+                sups = tuple(canonical_category(str(s)) for s in c.get("supports") or [])
+                if len(sups) != PREDICATE_ARITY[pred]:
+                    raise SchemaError(f"task {i} clause {k}: {pred} needs {PREDICATE_ARITY[pred]} supports, got {len(sups)}")
+                clauses.append(Clause(rho=f"c{k}", predicate=pred, supports=sups))
+        except UnknownCategory as e:
+            raise SchemaError(f"task {i}: {e}") from None
+        spec = TaskSpec(id=f"t{i}", text=str(t.get("text") or target), target=target, clauses=tuple(clauses))
+        out.append(spec.model_dump(mode="json"))
+    return out
+
+
+class LLMParser:
+    """``parse_instruction`` provider backed by an OpenAI-compatible LLM."""
+
+    name = "llm"
+    deterministic = False
+
+    def __init__(self, spec: LLMSpec, sleep: Callable[[float], None] = time.sleep, clock: Callable[[], float] = time.monotonic):
+        self.client = ChatClient(spec, sleep=sleep, clock=clock)
+
+    def handles(self, kind: str) -> bool:
+        return kind == "parse_instruction"
+
+    def call(self, kind: str, payload: dict[str, Any]) -> ProviderAnswer:
+        text = payload.get("text")
+        if not isinstance(text, str):
+            return ProviderAnswer(ok=False, error="parse_instruction payload needs a 'text' string")
+        messages = [{"role": "system", "content": PARSE_SYSTEM}, {"role": "user", "content": text}]
+        res = self.client.complete(messages)
+        if not res.ok:
+            return ProviderAnswer(ok=False, error=res.error, transport_failure=res.transport_failure, usage=res.usage)
+        try:
+            tasks = tasks_from_reply(extract_json(res.content))
+        except SchemaError as e:
+            return ProviderAnswer(ok=False, error=self.client._scrub(f"schema violation: {e}"), usage=res.usage)
+        return ProviderAnswer(ok=True, payload={"tasks": tasks}, usage=res.usage)

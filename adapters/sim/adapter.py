@@ -1,0 +1,232 @@
+"""``SimAdapter``: the project's own simulator behind the engine's Adapter protocol.
+
+Per tick and per robot (in mission order) ``execute`` returns: an optional
+``PanoramaCaptured`` (taken at the pose *before* this tick's primitive: a panorama is an
+instantaneous 360-degree capture, like the real robots' panoramic camera, and costs no
+motion), one ``ActionExecuted`` (the primitive actually run, metres moved, true pose)
+and one ``FrameObserved`` (at the new pose). Commands:
+
+* ``waypoint``: replaces the robot's path (``path`` points, then ``waypoint`` if it is
+  not already the last point; its ``yaw``, if set, is turned to at the end). The path
+  persists across ticks until reached or replaced; one primitive per tick.
+* ``action``: runs the given primitive now and clears any path (manual override).
+* ``stop``: clears the path. ``panorama``: also capture a panorama this tick.
+
+A robot with no path emits ``ActionExecuted(action="stop", distance=0)``. Every event
+has ``source="sim"``, ``tick=tick`` and ``stamp_ns = tick * 0.5 s``. Output is a pure
+function of the mission and the commands (no global RNG, no clocks).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+from adapters.sim import metrics
+from adapters.sim.motion import Collider, State, follow, forward, turn, wrap
+from adapters.sim.noise import PerceptionNoise
+from adapters.sim.render import Frame, Scene, render, render_panorama
+from adapters.sim.world import World, generate_world
+from engine.events.base import CameraIntrinsics, Event, Pose
+from engine.events.types import (
+    ActionExecuted,
+    CommandIssued,
+    FrameObserved,
+    PanoramaCaptured,
+    PanoramaView,
+)
+from engine.mission import Mission
+
+TICK_NS = 500_000_000
+
+
+def world_of(mission: Mission) -> World:
+    """The mission's world: ``mission.world`` if given, else generated from its seed."""
+    return (
+        World.from_dict(mission.world)
+        if mission.world is not None
+        else generate_world(mission.seed)
+    )
+
+
+def camera_of(mission: Mission) -> CameraIntrinsics:
+    s = mission.sensors
+    return CameraIntrinsics.from_hfov(
+        s.width,
+        s.height,
+        s.hfov_deg,
+        height_m=s.camera_height_m,
+        depth_min_m=s.depth_min_m,
+        depth_max_m=s.depth_max_m,
+    )
+
+
+@dataclass
+class _Robot:
+    id: str
+    state: State
+    collider: Collider
+    path: list[tuple[float, float]] = field(default_factory=list)
+    final_yaw: float | None = None
+
+
+class SimAdapter:
+    """Procedural-house simulator; also a :class:`engine.adapter.Scorer`."""
+
+    name = "sim"
+
+    def __init__(self) -> None:
+        self.mission: Mission | None = None
+        self.world: World | None = None
+        self.scene: Scene | None = None
+        self.camera: CameraIntrinsics | None = None
+        self.noise: PerceptionNoise | None = None
+        self.robots: dict[str, _Robot] = {}
+        self.closed = False
+
+    # -- protocol
+    def start(self, mission: Mission) -> list[Event]:
+        self.mission = mission
+        self.world = world_of(mission)
+        self.scene = Scene(self.world)
+        self.camera = camera_of(mission)
+        self.noise = PerceptionNoise(mission.noise, mission.seed)
+        obstacles = self.world.obstacles()
+        self.robots = {
+            r.id: _Robot(
+                r.id,
+                State(float(r.start.x), float(r.start.y), wrap(float(r.start.yaw))),
+                Collider(obstacles, r.radius),
+            )
+            for r in mission.robots
+        }
+        self.closed = False
+        return [self._frame(rb, 0) for rb in self.robots.values()]
+
+    def execute(self, commands: Sequence[CommandIssued], tick: int) -> list[Event]:
+        if self.mission is None or self.closed:
+            raise RuntimeError("SimAdapter.execute called before start() or after close()")
+        panorama: set[str] = set()
+        manual: dict[str, str] = {}
+        for cmd in commands:
+            rb = self.robots.get(cmd.robot)
+            if rb is None:
+                raise ValueError(f"command for unknown robot {cmd.robot!r}")
+            if cmd.kind == "panorama":
+                panorama.add(rb.id)
+            elif cmd.kind == "stop":
+                rb.path, rb.final_yaw = [], None
+                manual.pop(rb.id, None)
+            elif cmd.kind == "waypoint":
+                pts = [(float(px), float(py)) for px, py in cmd.path]
+                yaw = None
+                if cmd.waypoint is not None:
+                    wp = (float(cmd.waypoint.x), float(cmd.waypoint.y))
+                    if not pts or math.hypot(pts[-1][0] - wp[0], pts[-1][1] - wp[1]) > 1e-6:
+                        pts.append(wp)
+                    yaw = cmd.waypoint.yaw
+                rb.path, rb.final_yaw = pts, yaw
+                manual.pop(rb.id, None)
+            elif cmd.kind == "action":
+                if cmd.action is None:
+                    raise ValueError("CommandIssued(kind='action') needs an action")
+                rb.path, rb.final_yaw = [], None
+                manual[rb.id] = cmd.action
+        out: list[Event] = []
+        for rb in self.robots.values():
+            if rb.id in panorama:
+                out.append(self._panorama(rb, tick))
+            out.append(self._step(rb, manual.get(rb.id), tick))
+            out.append(self._frame(rb, tick))
+        return out
+
+    def close(self) -> None:
+        self.closed = True
+        self.scene = None
+
+    def score(self, mission: Mission, events: Sequence[Event]) -> dict[str, Any]:
+        return metrics.score(mission, events)
+
+    # -- internals
+    def _step(self, rb: _Robot, action: str | None, tick: int) -> ActionExecuted:
+        if action is None:
+            action, rb.path, rb.final_yaw = follow(rb.state, rb.path, rb.final_yaw)
+        moved, collided = 0.0, False
+        if action == "forward":
+            rb.state, moved, collided = forward(rb.collider, rb.state)
+        elif action in ("turn_left", "turn_right"):
+            rb.state = turn(rb.state, action == "turn_left")
+        assert self.noise is not None
+        self.noise.moved(rb.id, moved, tick)
+        return ActionExecuted(
+            robot=rb.id,
+            action=action,
+            collided=collided,
+            distance=moved,
+            pose_gt=_pose(rb.state),
+            tick=tick,
+            source=self.name,
+            stamp_ns=tick * TICK_NS,
+        )
+
+    def _render(self, rb: _Robot, yaw: float, rgb: bool, tick: int, view: int) -> Frame:
+        assert self.scene is not None and self.camera is not None and self.noise is not None
+        f = render(self.scene, rb.state.x, rb.state.y, yaw, self.camera, rgb)
+        inst, cats = self.noise.apply(f.instances, f.categories, rb.id, tick, view)
+        return Frame(f.depth, inst, cats, f.rgb)
+
+    def _frame(self, rb: _Robot, tick: int) -> FrameObserved:
+        assert self.mission is not None and self.camera is not None and self.noise is not None
+        f = self._render(rb, rb.state.yaw, self.mission.sensors.rgb, tick, -1)
+        return FrameObserved(
+            robot=rb.id,
+            pose=self.noise.reported(rb.id, _pose(rb.state)),
+            camera=self.camera,
+            depth=f.depth,
+            instances=f.instances,
+            categories=f.categories,
+            rgb=f.rgb,
+            tick=tick,
+            source=self.name,
+            stamp_ns=tick * TICK_NS,
+        )
+
+    def _panorama(self, rb: _Robot, tick: int) -> PanoramaCaptured:
+        assert (
+            self.mission is not None
+            and self.camera is not None
+            and self.noise is not None
+            and self.scene is not None
+        )
+        s = self.mission.sensors
+        views = []
+        for k, (yaw, f) in enumerate(
+            render_panorama(
+                self.scene,
+                rb.state.x,
+                rb.state.y,
+                rb.state.yaw,
+                self.camera,
+                s.panorama_views,
+                s.panorama_rgb,
+            )
+        ):
+            inst, cats = self.noise.apply(f.instances, f.categories, rb.id, tick, k)
+            views.append(
+                PanoramaView(yaw=yaw, depth=f.depth, instances=inst, categories=cats, rgb=f.rgb)
+            )
+        return PanoramaCaptured(
+            robot=rb.id,
+            pose=self.noise.reported(rb.id, _pose(rb.state)),
+            camera=self.camera,
+            views=tuple(views),
+            tick=tick,
+            source=self.name,
+            stamp_ns=tick * TICK_NS,
+        )
+
+
+def _pose(s: State) -> Pose:
+    return Pose(x=s.x, y=s.y, yaw=s.yaw)

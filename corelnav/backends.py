@@ -1,0 +1,16 @@
+"""Adapters by mission backend (``sim`` or ``robot``)."""
+
+from __future__ import annotations
+
+from engine.adapter import Adapter
+from engine.mission import Mission
+
+
+def make_adapter(mission: Mission) -> Adapter:
+    if mission.backend == "sim":
+        from adapters.sim.adapter import SimAdapter
+
+        return SimAdapter()
+    from adapters.robot.bridge import RobotAdapter  # type: ignore[import-not-found]
+
+    return RobotAdapter(mission)  # type: ignore[no-any-return]

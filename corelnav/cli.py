@@ -1,0 +1,465 @@
+"""The ``corelnav`` command line (the contract is in DESIGN.md).
+
+Exit codes: 0 success; 1 a check failed (divergence, failed mission under --strict);
+2 bad input — one line on stderr naming the file, the field and what was expected,
+no traceback unless ``--debug``.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import traceback
+from collections import Counter
+from pathlib import Path
+from typing import Any
+
+import click
+
+from engine.events.log import LogError, log_digest, read_log
+from engine.events.types import MissionEnded, MissionStarted
+from engine.gateway import ReplayMiss
+from engine.mission import Mission, MissionError, load_mission, mission_from_dict
+from engine.policies.config import ConfigKeyError, parse_set_options
+from engine.policies.presets import PRESETS, UnknownPreset, make_policy, policy_from_log, prepare_mission
+
+USER_ERRORS = (MissionError, ConfigKeyError, LogError, UnknownPreset, ReplayMiss)
+
+
+class BadInput(click.ClickException):
+    """Exit 2 with one line."""
+
+    exit_code = 2
+
+    def show(self, file: Any = None) -> None:
+        click.echo(f"corelnav: error: {self.message}", err=True)
+
+
+class CheckFailed(click.ClickException):
+    exit_code = 1
+
+    def show(self, file: Any = None) -> None:
+        click.echo(f"corelnav: {self.message}", err=True)
+
+
+class Group(click.Group):
+    def invoke(self, ctx: click.Context) -> Any:
+        try:
+            return super().invoke(ctx)
+        except click.ClickException:
+            raise
+        except click.exceptions.Exit:
+            raise
+        except Exception as e:
+            if not isinstance(e, USER_ERRORS) and not _is_user_error(e):
+                raise
+            if ctx.obj and ctx.obj.get("debug"):
+                traceback.print_exc()
+            raise BadInput(str(e).splitlines()[0] if str(e) else type(e).__name__) from None
+
+
+def _is_user_error(e: Exception) -> bool:
+    name = type(e).__name__
+    return name in ("ParseError", "UnknownCategory", "WorldError", "SuiteError")
+
+
+@click.group(cls=Group)
+@click.option("--debug", is_flag=True, help="show tracebacks")
+@click.pass_context
+def main(ctx: click.Context, debug: bool) -> None:
+    """CoRelNav: collaborative relational navigation, event-sourced and replayable."""
+    ctx.ensure_object(dict)
+    ctx.obj["debug"] = debug
+
+
+# --------------------------------------------------------------------------- helpers
+
+
+def _overrides(items: tuple[str, ...]) -> dict[str, str]:
+    return parse_set_options(items)
+
+
+def _load_log(path: str) -> tuple[list[Any], Any]:
+    events, report = read_log(path)
+    if not events:
+        raise LogError(f"{path}: no complete event could be read ({report.error or 'empty log'})")
+    if not isinstance(events[0], MissionStarted):
+        raise LogError(f"{path}: the first event is {type(events[0]).__name__}, expected MissionStarted")
+    return events, report
+
+
+def _mission_of(events: list[Any], path: str) -> Mission:
+    return mission_from_dict(events[0].mission, f"{path} (MissionStarted.mission)")
+
+
+def _print_outcome(outcome: dict[str, Any]) -> None:
+    score = outcome.get("score")
+    for tid, t in sorted(outcome.get("tasks", {}).items()):
+        line = f"  task {tid}: {t.get('status')}"
+        if t.get("closed_by"):
+            line += f" by {t['closed_by']} at tick {t['tick']} (instance {t['instance']})"
+        if score and tid in score.get("tasks", {}):
+            line += "  success" if score["tasks"][tid].get("success") else "  FAILED"
+        click.echo(line)
+    if score:
+        click.echo(f"  episode success: {score.get('success')}  SPL: {score.get('spl', 0.0):.3f}  tokens: {score.get('tokens', 0)}")
+
+
+# --------------------------------------------------------------------------- run
+
+
+@main.command()
+@click.argument("mission_path", metavar="MISSION")
+@click.option("--out", "out", type=click.Path(dir_okay=False), default=None, help="log file (.mcap)")
+@click.option("--seed", type=int, default=None, help="override the mission seed")
+@click.option("--policy", "preset", default="corelnav", show_default=True, help=f"one of: {', '.join(PRESETS)}")
+@click.option("--set", "sets", multiple=True, metavar="KEY=VALUE", help="policy setting, e.g. joint.w_u=1.5")
+@click.option("--ticks", type=int, default=None, help="tick budget (at most the mission's)")
+@click.option("--strict", is_flag=True, help="exit 1 unless the mission succeeded")
+@click.option("--json", "as_json", is_flag=True, help="print the result as JSON")
+def run(mission_path: str, out: str | None, seed: int | None, preset: str, sets: tuple[str, ...], ticks: int | None, strict: bool, as_json: bool) -> None:
+    """Run MISSION live (simulator by default) and record its log."""
+    from corelnav.backends import make_adapter
+    from corelnav.providers import build_gateway, models_info
+    from engine.runtime import run_mission
+
+    mission = load_mission(mission_path)
+    if seed is not None:
+        mission = mission.model_copy(update={"seed": seed})
+    policy = make_policy(preset, _overrides(sets))
+    mission = prepare_mission(mission, policy.config)
+    if ticks is not None and ticks < 1:
+        raise BadInput(f"--ticks: expected a positive number, got {ticks}")
+    out_path = out or str(Path("runs") / f"{mission.name}-{preset}-s{mission.seed}.mcap")
+    adapter = make_adapter(mission)
+    gateway = build_gateway(mission.models)
+    result = run_mission(mission, adapter, policy, gateway, out=out_path, ticks=ticks, models_info=models_info(mission.models))
+    score = result.outcome.get("score") or {}
+    if as_json:
+        click.echo(json.dumps({"log": out_path, "digest": result.digest, "ticks": result.ticks, "reason": result.reason, "outcome": result.outcome}, sort_keys=True))
+    else:
+        click.echo(f"mission {mission.name}: {result.reason} after {result.ticks} ticks ({result.events} events)")
+        _print_outcome(result.outcome)
+        click.echo(f"log: {out_path}")
+        click.echo(f"digest: {result.digest}")
+    if strict:
+        ok = score.get("success") if score else all(t["status"] == "closed" for t in result.outcome["tasks"].values())
+        if not ok:
+            raise CheckFailed(f"mission {mission.name} did not succeed")
+
+
+# --------------------------------------------------------------------------- inspect
+
+
+def log_summary(path: str) -> dict[str, Any]:
+    from engine.reducers import fold
+    from engine.runtime import engine_outcome
+
+    events, report = _load_log(path)
+    start: MissionStarted = events[0]
+    end = events[-1] if isinstance(events[-1], MissionEnded) else None
+    if end is not None:
+        outcome = dict(end.outcome)
+    else:
+        state = fold(events)
+        outcome = engine_outcome(state)
+        mission = _mission_of(events, path)
+        if mission.backend == "sim" and mission.ground_truth is not None:
+            from adapters.sim.metrics import score
+
+            outcome["score"] = score(mission, events)
+    counts = Counter(type(e).__name__ for e in events)
+    return {
+        "log": path,
+        "mission": start.mission.get("name"),
+        "preset": start.preset,
+        "seed": start.seed,
+        "engine_version": start.engine_version,
+        "events": len(events),
+        "ticks": max(e.tick for e in events),
+        "digest": log_digest(events),
+        "ended": end.reason if end is not None else None,
+        "outcome": outcome,
+        "truncated": report.truncated,
+        "recovered_events": report.events if report.recovered else 0,
+        "bytes_discarded": report.bytes_discarded,
+        "read_error": report.error,
+        "event_types": dict(sorted(counts.items())),
+    }
+
+
+@main.command()
+@click.argument("log")
+@click.option("--json", "as_json", is_flag=True)
+def inspect(log: str, as_json: bool) -> None:
+    """Summarize LOG: events, ticks, digest, outcome, truncation."""
+    info = log_summary(log)
+    if as_json:
+        click.echo(json.dumps(info, sort_keys=True, default=str))
+        return
+    click.echo(f"{info['log']}: mission {info['mission']} · policy {info['preset']} · seed {info['seed']}")
+    click.echo(f"  {info['events']} events over {info['ticks']} ticks; ended: {info['ended'] or 'no (log cut off)'}")
+    if info["truncated"]:
+        click.echo(f"  truncated: recovered {info['recovered_events']} events, {info['bytes_discarded']} bytes lost")
+    _print_outcome(info["outcome"])
+    click.echo(f"  digest: {info['digest']}")
+
+
+# --------------------------------------------------------------------------- replay
+
+
+@main.command()
+@click.argument("log")
+@click.option("--check", is_flag=True, help="re-run the policy at every decision and compare")
+@click.option("--json", "as_json", is_flag=True)
+@click.option("--set", "sets", multiple=True, metavar="KEY=VALUE", help="replay with an altered policy setting")
+@click.option("--policy", "preset", default=None, help="replay with another preset (expect divergence)")
+def replay(log: str, check: bool, as_json: bool, sets: tuple[str, ...], preset: str | None) -> None:
+    """Fold LOG; with --check, report the first decision that differs."""
+    from engine.hashing import state_hash
+    from engine.policies.config import apply_overrides
+    from engine.replay import replay as run_replay
+    from engine.whatif import fork_info
+
+    events, report = _load_log(log)
+    start: MissionStarted = events[0]
+    policy = None
+    if check:
+        if preset is not None:
+            policy = make_policy(preset, _overrides(sets))
+        else:
+            policy = policy_from_log(start.preset, start.policy)
+            if sets:
+                policy = type(policy)(policy.preset, apply_overrides(policy.config, _overrides(sets)))
+    parent, fork_tick = None, 0
+    fork = fork_info(report.metadata)
+    if check and fork is not None and preset is None and not sets:
+        parent = policy_from_log(fork["parent_preset"], fork["parent_policy"])
+        fork_tick = fork["from_tick"]
+    result = run_replay(events, policy, parent_policy=parent, fork_tick=fork_tick)
+    info = {
+        "log": log,
+        "digest": log_digest(events),
+        "divergence": result.divergence.to_dict() if result.divergence else None,
+        "decisions_checked": result.decisions_checked,
+        "state_hash": state_hash(result.state),
+        "events": len(events),
+        "truncated": report.truncated,
+        "fork": {"parent_digest": fork["parent_digest"], "from_tick": fork["from_tick"]} if fork else None,
+    }
+    if as_json:
+        click.echo(json.dumps(info, sort_keys=True, default=str))
+    else:
+        click.echo(f"{log}: {len(events)} events folded; digest {info['digest']}")
+        if check:
+            if result.divergence is None:
+                click.echo(f"  no divergence in {result.decisions_checked} decision rounds")
+            else:
+                d = result.divergence
+                click.echo(f"  DIVERGENCE at tick {d.tick}, event seq {d.seq} ({d.event})")
+                click.echo(f"    recorded: {d.expected}")
+                click.echo(f"    now:      {d.actual}")
+    if check and result.divergence is not None:
+        sys.exit(1)
+
+
+# --------------------------------------------------------------------------- whatif / diff
+
+
+def _outcome_rows(outcome: dict[str, Any]) -> dict[str, str]:
+    score = outcome.get("score") or {}
+    rows: dict[str, str] = {}
+    for tid, t in sorted(outcome.get("tasks", {}).items()):
+        cell = str(t.get("status"))
+        if t.get("closed_by"):
+            cell += f" by {t['closed_by']} @{t['tick']} (#{t['instance']})"
+        if tid in score.get("tasks", {}):
+            cell += " ok" if score["tasks"][tid].get("success") else " FAIL"
+        rows[tid] = cell
+    if score:
+        rows["episode"] = f"success={score.get('success')} SPL={score.get('spl', 0.0):.3f}"
+    return rows
+
+
+def _side_by_side(name_a: str, a: dict[str, Any], name_b: str, b: dict[str, Any]) -> None:
+    ra, rb = _outcome_rows(a), _outcome_rows(b)
+    width = max([len(name_a), *[len(v) for v in ra.values()]] or [10]) + 2
+    click.echo(f"  {'':8} {name_a:<{width}} {name_b}")
+    for key in sorted(set(ra) | set(rb)):
+        click.echo(f"  {key:8} {ra.get(key, '-'):<{width}} {rb.get(key, '-')}")
+
+
+def _print_difference(diff: Any) -> None:
+    if diff is None:
+        click.echo("  no decision differs")
+        return
+    click.echo(f"  first differing decision #{diff.index}: tick {diff.tick_a} {diff.event_a}  vs  tick {diff.tick_b} {diff.event_b}")
+    click.echo(f"    A: {diff.a}")
+    click.echo(f"    B: {diff.b}")
+
+
+@main.command()
+@click.argument("log")
+@click.option("--from-tick", "from_tick", type=int, required=True, help="fork at this tick")
+@click.option("--policy", "preset", default=None, help="preset of the fork (default: the logged one)")
+@click.option("--set", "sets", multiple=True, metavar="KEY=VALUE")
+@click.option("--out", "out", required=True, type=click.Path(dir_okay=False))
+@click.option("--json", "as_json", is_flag=True)
+def whatif(log: str, from_tick: int, preset: str | None, sets: tuple[str, ...], out: str, as_json: bool) -> None:
+    """Fork LOG at --from-tick and continue closed-loop with another policy."""
+    from corelnav.backends import make_adapter
+    from corelnav.providers import build_gateway, models_info
+    from engine.diff import first_difference, outcome_of
+    from engine.events.types import ModelResponded
+    from engine.policies.config import apply_overrides
+    from engine.whatif import ForkError
+    from engine.whatif import whatif as run_whatif
+
+    events, _report = _load_log(log)
+    start: MissionStarted = events[0]
+    mission = _mission_of(events, log)
+    if preset is None:
+        policy = policy_from_log(start.preset, start.policy)
+        if sets:
+            policy = type(policy)(policy.preset, apply_overrides(policy.config, _overrides(sets)))
+    else:
+        policy = make_policy(preset, _overrides(sets))
+    recorded = [e for e in events if isinstance(e, ModelResponded)]
+    gateway = build_gateway(mission.models, mode="whatif", recorded=recorded)
+    try:
+        result = run_whatif(events, from_tick, policy, make_adapter, gateway, out, parent_path=log, models_info=models_info(mission.models))
+    except ForkError as e:
+        raise BadInput(f"{log}: {e}") from None
+    fork_events, _ = read_log(out)
+    diff = first_difference(events, fork_events)
+    if as_json:
+        click.echo(json.dumps({"log": out, "digest": result.digest, "parent_digest": log_digest(events), "outcome": result.outcome,
+                               "parent_outcome": outcome_of(events), "first_difference": diff.to_dict() if diff else None,
+                               "served_from_log": gateway.served_from_log, "model_calls": gateway.calls}, sort_keys=True, default=str))
+        return
+    click.echo(f"fork of {log} at tick {from_tick} with policy {policy.preset}: {result.reason} after {result.ticks} ticks")
+    _side_by_side("parent", outcome_of(events), "fork", result.outcome)
+    _print_difference(diff)
+    click.echo(f"  model answers: {gateway.served_from_log} from the parent log, {gateway.calls} new calls")
+    click.echo(f"log: {out}")
+    click.echo(f"digest: {result.digest}")
+
+
+@main.command()
+@click.argument("log_a")
+@click.argument("log_b")
+@click.option("--json", "as_json", is_flag=True)
+def diff(log_a: str, log_b: str, as_json: bool) -> None:
+    """Compare two logs: outcomes, first differing decision, per-task timelines."""
+    from engine.diff import first_difference, outcome_of, task_timeline
+
+    a, _ = _load_log(log_a)
+    b, _ = _load_log(log_b)
+    d = first_difference(a, b)
+    ta, tb = task_timeline(a), task_timeline(b)
+    if as_json:
+        click.echo(json.dumps({"a": log_a, "b": log_b, "digest_a": log_digest(a), "digest_b": log_digest(b), "outcome_a": outcome_of(a),
+                               "outcome_b": outcome_of(b), "first_difference": d.to_dict() if d else None,
+                               "timelines": {"a": ta, "b": tb}}, sort_keys=True, default=str))
+        return
+    same = log_digest(a) == log_digest(b)
+    click.echo(f"A: {log_a}\nB: {log_b}\n  {'identical runs (same digest)' if same else 'different runs'}")
+    _side_by_side("A", outcome_of(a), "B", outcome_of(b))
+    _print_difference(d)
+    for task in sorted(set(ta) | set(tb)):
+        click.echo(f"  timeline {task}:")
+        for side, tl in (("A", ta.get(task, [])), ("B", tb.get(task, []))):
+            steps = ", ".join(f"@{s['tick']} {s['what']} #{s['instance']}" + (f" {s['answer']}" if "answer" in s else "") for s in tl[:12])
+            click.echo(f"    {side}: {steps or '-'}{' …' if len(tl) > 12 else ''}")
+
+
+# --------------------------------------------------------------------------- episodes
+
+
+@main.command()
+@click.option("--suite", required=True, type=click.Choice(["objnav2", "mixed", "relational", "four-task"]))
+@click.option("--episodes", "n", type=click.IntRange(1, 100000), default=10, show_default=True)
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--robots", type=click.IntRange(1, 8), default=None, help="team size (default: the suite's)")
+@click.option("--embedder", type=click.Choice(["minilm", "hash"]), default=None, help="text embedder for the missions")
+@click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False))
+def episodes(suite: str, n: int, seed: int, robots: int | None, embedder: str | None, out_dir: str) -> None:
+    """Write N generated mission files of SUITE to DIR."""
+    from adapters.sim.episodes import generate_suite
+    from engine.mission import save_mission
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    for m in generate_suite(suite, n, seed, n_robots=robots):
+        if embedder is not None:
+            m = m.model_copy(update={"models": m.models.model_copy(update={"embedder": embedder})})
+        save_mission(m, out / f"{m.name}.json")
+    click.echo(f"wrote {n} {suite} missions to {out}")
+
+
+# --------------------------------------------------------------------------- bench / report
+
+
+def _int_list(text: str, what: str) -> list[int]:
+    try:
+        return [int(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise BadInput(f"{what}: expected comma-separated integers, got '{text}'") from None
+
+
+@main.command()
+@click.option("--suite", required=True, type=click.Choice(["objnav2", "mixed", "relational", "four-task"]))
+@click.option("--methods", required=True, help="comma-separated presets; the first is the reference for CIs")
+@click.option("--episodes", "n", type=click.IntRange(1, 100000), required=True)
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--workers", type=click.IntRange(1, 512), default=None, help="default: one per core")
+@click.option("--executor", type=click.Choice(["local", "dask"]), default="local", show_default=True)
+@click.option("--scheduler", default=None, help="Dask scheduler address (tcp://host:port); default a LocalCluster on 127.0.0.1")
+@click.option("--db", "db", default=None, help="SQLAlchemy URL of the results store (default sqlite:///runs/results.db)")
+@click.option("--json", "json_path", default=None, type=click.Path(dir_okay=False), help="write tables and per-episode outcomes")
+@click.option("--md", "md_path", default=None, type=click.Path(dir_okay=False), help="write the tables as Markdown")
+@click.option("--logs", "logs_dir", default="runs/logs", show_default=True, type=click.Path(file_okay=False), help="keep every episode's log here")
+@click.option("--robots", "robots", default=None, help="team sizes, e.g. 1,2,3,4 (a sweep)")
+@click.option("--ticks", type=int, default=None, help="tick budget per episode (default the mission's 600)")
+@click.option("--embedder", type=click.Choice(["minilm", "hash"]), default=None)
+@click.option("--set", "sets", multiple=True, metavar="KEY=VALUE", help="policy setting applied to every method")
+def bench(suite: str, methods: str, n: int, seed: int, workers: int | None, executor: str, scheduler: str | None, db: str | None,
+          json_path: str | None, md_path: str | None, logs_dir: str, robots: str | None, ticks: int | None, embedder: str | None,
+          sets: tuple[str, ...]) -> None:
+    """Run every method on the same episodes and print the paper's tables."""
+    import os
+
+    from corelnav.bench.session import run_bench
+
+    names = [m.strip() for m in methods.split(",") if m.strip()]
+    for m in names:
+        if m not in PRESETS:
+            raise BadInput(f"--methods: unknown preset '{m}' (expected some of: {', '.join(PRESETS)})")
+    overrides = _overrides(sets)
+    for m in names:
+        make_policy(m, overrides)  # validates --set against every method
+    sizes: list[int | None] = list(_int_list(robots, "--robots")) if robots else [None]
+    tables = run_bench(
+        suite=suite, methods=names, episodes=n, seed=seed, workers=workers or (os.cpu_count() or 1), executor=executor,
+        scheduler=scheduler, db=db, logs_dir=logs_dir, sizes=sizes, ticks=ticks, embedder=embedder, overrides=overrides,
+        json_path=json_path, md_path=md_path, command=" ".join(sys.argv),
+    )
+    click.echo(tables)
+
+
+@main.command()
+@click.option("--db", "db", default=None, help="SQLAlchemy URL of the results store")
+@click.option("--suite", default=None, help="only this suite")
+@click.option("--methods", default=None, help="comma-separated; the first is the reference")
+@click.option("--json", "json_path", default=None, type=click.Path(dir_okay=False))
+@click.option("--md", "md_path", default=None, type=click.Path(dir_okay=False))
+def report(db: str | None, suite: str | None, methods: str | None, json_path: str | None, md_path: str | None) -> None:
+    """Rebuild every table from the results store alone."""
+    from corelnav.bench.session import report_tables
+
+    names = [m.strip() for m in methods.split(",")] if methods else None
+    click.echo(report_tables(db=db, suite=suite, methods=names, json_path=json_path, md_path=md_path))
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()

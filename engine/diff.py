@@ -1,0 +1,88 @@
+"""Comparing two runs: outcomes, the first differing decision, per-task timelines."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from engine.events.base import Event
+from engine.events.codec import content_digest
+from engine.events.types import (
+    CandidateProposed,
+    MissionEnded,
+    PolicyInvoked,
+    TargetAssigned,
+    TaskClosed,
+    VerificationJudged,
+)
+from engine.replay import _short
+
+
+@dataclass
+class FirstDifference:
+    index: int
+    tick_a: int | None
+    tick_b: int | None
+    event_a: str | None
+    event_b: str | None
+    a: Any
+    b: Any
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "index": self.index,
+            "tick_a": self.tick_a,
+            "tick_b": self.tick_b,
+            "event_a": self.event_a,
+            "event_b": self.event_b,
+            "a": self.a,
+            "b": self.b,
+        }
+
+
+def decisions(events: Sequence[Event]) -> list[Event]:
+    return [e for e in events if type(e).DECISION and not isinstance(e, PolicyInvoked)]
+
+
+def first_difference(a: Sequence[Event], b: Sequence[Event]) -> FirstDifference | None:
+    """The first decision (in order) where the two runs differ, or None."""
+    da, db = decisions(a), decisions(b)
+    for i in range(max(len(da), len(db))):
+        ea = da[i] if i < len(da) else None
+        eb = db[i] if i < len(db) else None
+        if ea is not None and eb is not None:
+            if content_digest(ea.decision_content()).digest() == content_digest(eb.decision_content()).digest():
+                continue
+        return FirstDifference(
+            index=i,
+            tick_a=ea.tick if ea else None,
+            tick_b=eb.tick if eb else None,
+            event_a=type(ea).__name__ if ea else None,
+            event_b=type(eb).__name__ if eb else None,
+            a=_short(ea),
+            b=_short(eb),
+        )
+    return None
+
+
+def task_timeline(events: Sequence[Event]) -> dict[str, list[dict[str, Any]]]:
+    """Per task: candidate proposals, verdicts, assignment and closing, in order."""
+    out: dict[str, list[dict[str, Any]]] = {}
+    for e in events:
+        if isinstance(e, CandidateProposed):
+            out.setdefault(e.task, []).append({"tick": e.tick, "what": "candidate", "instance": e.target_id, "node": e.node})
+        elif isinstance(e, VerificationJudged):
+            out.setdefault(e.task, []).append(
+                {"tick": e.tick, "what": "verdict", "instance": e.target_id, "answer": e.answer, "gate": e.gate, "nodes": list(e.nodes)}
+            )
+        elif isinstance(e, TargetAssigned):
+            out.setdefault(e.task, []).append({"tick": e.tick, "what": "assigned", "instance": e.instance, "robot": e.robot})
+        elif isinstance(e, TaskClosed):
+            out.setdefault(e.task, []).append({"tick": e.tick, "what": "closed", "instance": e.instance, "robot": e.robot})
+    return out
+
+
+def outcome_of(events: Sequence[Event]) -> dict[str, Any]:
+    end = next((e for e in reversed(events) if isinstance(e, MissionEnded)), None)
+    return dict(end.outcome) if end is not None else {}

@@ -1,0 +1,209 @@
+"""The CoRelNav policy: the paper's pipeline composed from pure stages.
+
+Per tick the runtime calls ``decide`` in rounds. Each call runs the stages in order and
+folds its own decisions into a local copy of the state as it goes (``reduce`` is pure),
+so that a later stage sees what an earlier one decided:
+
+1. tasks        register the mission's tasks, or parse the instruction (model request)
+2. embeddings   request text embeddings the field and the proposal scores still lack
+3. verification candidates, structured verification, the gate (Sec. III-E)
+4. targets      arrivals close tasks; Hungarian assignment of verified targets
+5. exploration  shortlists and the joint assignment (Sec. III-C/D) for robots
+                without a target, on replan ticks
+6. panoramas    a new topology node when a robot is far from every node
+
+A stage that asks a model something ends the round early (its answers arrive in the
+next round), except in the last round, where everything runs.
+"""
+
+from __future__ import annotations
+
+from engine.events.base import Event
+from engine.events.types import (
+    CommandIssued,
+    GoalsAssigned,
+    ModelRequested,
+    TasksRegistered,
+    TaskSpec,
+    Waypoint,
+)
+from engine.policies.base import model_request
+from engine.policies.config import PolicyConfig
+from engine.policies.exploration import plan_exploration
+from engine.policies.field import field_texts
+from engine.policies.planning import astar, cells_to_waypoints, snap_to_traversable, traversable
+from engine.policies.targets import arrivals, assign_targets
+from engine.policies.verification import verification_step
+from engine.reducers import reduce
+from engine.reducers.state import MissionState, RobotState
+
+LAST_ROUND = 3  # engine.runtime.MAX_ROUNDS - 1
+EMBED_BATCH = 64
+
+
+class _Emitter:
+    """Collects decisions and folds each into a local state copy."""
+
+    def __init__(self, state: MissionState):
+        self.state = state
+        self.out: list[Event] = []
+
+    def emit(self, events: list[Event] | tuple[Event, ...]) -> bool:
+        asked = False
+        for e in events:
+            e = e.model_copy(update={"tick": self.state.tick})
+            self.out.append(e)
+            self.state = reduce(self.state, e)
+            asked = asked or isinstance(e, ModelRequested)
+        return asked
+
+
+class CoRelNavPolicy:
+    """``decide(state) -> decisions``; pure, deterministic, configured by ``PolicyConfig``."""
+
+    def __init__(self, preset: str = "corelnav", config: PolicyConfig | None = None):
+        self.preset = preset
+        self.config = config or PolicyConfig()
+
+    # ------------------------------------------------------------------ entry point
+    def decide(self, state: MissionState) -> list[Event]:
+        if not state.started or state.ended:
+            return []
+        em = _Emitter(state)
+        last = state.round >= LAST_ROUND
+        if self._tasks(em) and not last:
+            return em.out
+        if not em.state.tasks:
+            return em.out
+        if self._embeddings(em) and not last:
+            return em.out
+        if em.emit(verification_step(em.state, self.config)) and not last:
+            return em.out
+        self._targets(em)
+        self._explore(em)
+        self._panoramas(em)
+        return em.out
+
+    # ------------------------------------------------------------------ stages
+    def _tasks(self, em: _Emitter) -> bool:
+        s = em.state
+        if s.tasks:
+            return False
+        if s.mission_tasks:
+            em.emit([TasksRegistered(tasks=s.mission_tasks)])
+            return False
+        for rid, resp in s.models.responses.items():
+            if rid.startswith("parse_instruction:") and resp["ok"]:
+                tasks = tuple(TaskSpec.model_validate(t) for t in resp["payload"].get("tasks", ()))
+                em.emit([TasksRegistered(tasks=tasks)])
+                return False
+        if any(r.kind == "parse_instruction" for r in s.models.pending.values()):
+            return False
+        if any(rid.startswith("parse_instruction:") for rid in s.models.responses):
+            return False  # the parser failed: nothing to do (the log says why)
+        return em.emit([model_request(s, "parse_instruction", {"text": s.instruction})])
+
+    def _embeddings(self, em: _Emitter) -> bool:
+        s = em.state
+        pending = {t for r in s.models.pending.values() if r.kind == "embed_text" for t in r.payload.get("texts", ())}
+        missing = sorted({t for t in field_texts(s) if t not in s.models.embeddings and t not in pending})
+        if not missing:
+            return False
+        reqs: list[Event] = [
+            model_request(s, "embed_text", {"texts": missing[i : i + EMBED_BATCH], "model": s.embedder}, index=k)
+            for k, i in enumerate(range(0, len(missing), EMBED_BATCH))
+        ]
+        return em.emit(reqs)
+
+    def _targets(self, em: _Emitter) -> None:
+        em.emit(arrivals(em.state, self.config))
+        em.emit(assign_targets(em.state, self.config))
+        # send robots with a (new) target to its approach pose
+        for task in em.state.tasks:
+            if task.status != "assigned" or task.robot is None or task.approach is None:
+                continue
+            robot = em.state.robot(task.robot)
+            if robot.goal_purpose == f"target:{task.spec.id}" and robot.goal == task.approach:
+                if not self._stale(em.state, robot):
+                    continue
+            path = self._path(em.state, robot, task.approach)
+            if path is None:
+                continue
+            em.emit([CommandIssued(robot=robot.id, kind="waypoint", waypoint=task.approach, path=path, purpose=f"target:{task.spec.id}")])
+
+    def _active(self, s: MissionState) -> list[RobotState]:
+        n = self.config.planning.max_robots
+        robots = [r for r in s.robots if r.status == "active"]
+        return robots[:n] if n > 0 else robots
+
+    def _stale(self, s: MissionState, robot: RobotState) -> bool:
+        return s.tick - robot.goal_tick >= self.config.exploration.replan_every
+
+    def _explore(self, em: _Emitter) -> None:
+        s = em.state
+        busy = {t.robot for t in s.tasks if t.status == "assigned"}
+        explorers = [r for r in self._active(s) if r.id not in busy]
+        unassigned_open = [t for t in s.tasks if t.status in ("open", "verified")]
+        if not unassigned_open:
+            em.emit([CommandIssued(robot=r.id, kind="stop", purpose="idle") for r in explorers if r.goal_purpose != "stop"])
+            return
+        if not explorers:
+            return
+        reached = self.config.exploration.goal_reached_m
+        replan = any(
+            r.goal is None
+            or not r.goal_purpose.startswith("explore")
+            or self._stale(s, r)
+            or r.pose.distance(r.pose.model_copy(update={"x": r.goal.x, "y": r.goal.y})) <= reached
+            for r in explorers
+        )
+        if not replan:
+            return
+        plan = plan_exploration(s, self.config, [r.id for r in explorers])
+        em.emit(
+            [
+                GoalsAssigned(
+                    assignments=plan.assignments,
+                    q_value=plan.q_value,
+                    kept_previous=plan.kept_previous,
+                    shortlists=plan.shortlists,
+                )
+            ]
+        )
+        assigned = {a.robot for a in plan.assignments}
+        cmds: list[Event] = []
+        for a in plan.assignments:
+            path = plan.paths.get(a.robot, ())
+            cmds.append(CommandIssued(robot=a.robot, kind="waypoint", waypoint=a.frontier, path=tuple(path), purpose=f"explore:{a.task or ''}"))
+        for r in explorers:
+            if r.id not in assigned and r.goal_purpose != "stop":
+                cmds.append(CommandIssued(robot=r.id, kind="stop", purpose="no feasible frontier"))
+        em.emit(cmds)
+
+    def _panoramas(self, em: _Emitter) -> None:
+        s = em.state
+        spacing = self.config.planning.node_spacing_m
+        cmds: list[Event] = []
+        for r in self._active(s):
+            if r.last_panorama_tick >= 0 and s.tick - r.last_panorama_tick < 2:
+                continue
+            if all(n.pose.distance(r.pose) > spacing for n in s.topology.nodes):
+                cmds.append(CommandIssued(robot=r.id, kind="panorama", purpose="topology node"))
+        em.emit(cmds)
+
+    # ------------------------------------------------------------------ helpers
+    def _path(self, s: MissionState, robot: RobotState, goal: Waypoint) -> tuple[tuple[float, float], ...] | None:
+        occ = s.occupancy
+        if occ is None:
+            return None
+        trav = traversable(occ, self.config.planning.clearance_m)
+        start = snap_to_traversable(trav, occ.to_cell(robot.pose.x, robot.pose.y), occ.resolution)
+        end = snap_to_traversable(trav, occ.to_cell(goal.x, goal.y), occ.resolution)
+        if start is None or end is None:
+            return None
+        found = astar(trav, start, end, occ.resolution)
+        if found is None:
+            return None
+        cells, _cost = found
+        return cells_to_waypoints(occ, cells)
+

@@ -1,0 +1,179 @@
+"""The task-conditioned spatial-semantic field ``H^tau`` (Eq. 2) and proposal scores.
+
+Eq. 2::
+
+    a^tau_{n,j} = lambda_n cos(e_tau, e_n) + lambda_o cos(e_tau, e_j)
+    H^tau(x)    = 1(x in X_free) max_{n, j : iota_j in I_n} [a^tau_{n,j}]_+ kappa_sigma(x, x_j)
+    kappa_sigma(x, x_j) = exp(-||x - x_j||^2 / (2 sigma^2))
+
+with ``e_tau = E_txt(q_tau)`` (the full instruction text), ``e_n`` the node embedding
+(looked up under the node's ``TopoNode.text``), ``e_j = E_txt(d_j)`` the embedding of the
+instance description ``d_j`` (category plus nearby observed categories) and ``x_j`` the
+instance centre. The proposal score is ``s^tau_n = cos(E_txt(c_tar), e_n)``.
+
+Embeddings come from ``state.models.embeddings`` (text -> vector). A missing vector is
+unavailable and contributes 0 to its cosine term; ``field_texts`` lists every text the
+composing policy must have embedded (it requests the missing ones via the gateway).
+
+Extension (documented choice): an instance seen in frames but in no node's ``I_n`` yet
+gets ``a_j = lambda_o cos(e_tau, e_j)`` (its node term is unavailable), so the field
+guides exploration before the first panorama near it.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from engine.events.types import TaskSpec
+from engine.policies.config import FieldConfig
+from engine.reducers.state import FREE, MissionState, TaskState
+
+TaskLike = TaskState | TaskSpec
+
+
+def _spec(task: TaskLike) -> TaskSpec:
+    return task.spec if isinstance(task, TaskState) else task
+
+
+def cosine(a: np.ndarray | None, b: np.ndarray | None) -> float:
+    """``cos(a, b)``; 0 when either vector is unavailable or zero."""
+    if a is None or b is None:
+        return 0.0
+    a64 = np.asarray(a, dtype=np.float64).reshape(-1)
+    b64 = np.asarray(b, dtype=np.float64).reshape(-1)
+    na = float(np.linalg.norm(a64))
+    nb = float(np.linalg.norm(b64))
+    if na == 0.0 or nb == 0.0 or a64.shape != b64.shape:
+        return 0.0
+    return float(np.dot(a64, b64) / (na * nb))
+
+
+def embedding(state: MissionState, text: str) -> np.ndarray | None:
+    """The recorded embedding of ``text`` or ``None``."""
+    return state.models.embeddings.get(text)
+
+
+def instance_xy(state: MissionState, inst_id: int) -> tuple[float, float]:
+    """``x_j``: the planar centre of instance ``inst_id``."""
+    c = state.instances[inst_id].center
+    return (c[0], c[1])
+
+
+def instance_description(state: MissionState, inst_id: int, radius: float = 2.0) -> str:
+    """``d_j``: ``"<category> near <c1>, <c2>"`` with nearby observed categories.
+
+    Nearby = other instances whose planar centre lies within ``radius`` m, ordered by
+    distance (ties by category), de-duplicated, own category excluded; just the category
+    when nothing is near.
+    """
+    inst = state.instances[inst_id]
+    x0, y0 = instance_xy(state, inst_id)
+    near: list[tuple[float, str]] = []
+    for jid in sorted(state.instances):
+        other = state.instances[jid]
+        if jid == inst_id or other.category == inst.category:
+            continue
+        x, y = instance_xy(state, jid)
+        d = math.hypot(x - x0, y - y0)
+        if d <= radius:
+            near.append((round(d, 6), other.category))
+    cats: list[str] = []
+    for _, cat in sorted(near):
+        if cat not in cats:
+            cats.append(cat)
+    return f"{inst.category} near {', '.join(cats)}" if cats else inst.category
+
+
+def field_texts(state: MissionState, radius: float = 2.0) -> list[str]:
+    """Every text whose embedding Eq. 2 and the proposal score need, de-duplicated in order.
+
+    Order: open tasks' instructions ``q_tau`` and targets ``c_tar`` (task order), node
+    texts (node order), instance descriptions ``d_j`` (instance id order).
+    """
+    out: list[str] = []
+    seen: set[str] = set()
+
+    def add(t: str) -> None:
+        if t and t not in seen:
+            seen.add(t)
+            out.append(t)
+
+    for t in state.open_tasks:
+        add(t.spec.text)
+        add(t.spec.target)
+    for n in state.topology.nodes:
+        add(n.text)
+    for jid in sorted(state.instances):
+        add(instance_description(state, jid, radius))
+    return out
+
+
+def compatibility(state: MissionState, task: TaskLike, cfg: FieldConfig) -> dict[int, float]:
+    """``a^tau_j = max_{n : iota_j in I_n} lambda_n cos(e_tau, e_n) + lambda_o cos(e_tau, e_j)``.
+
+    Keys are instance ids (every instance; see the module note for instances in no node).
+    All zeros when the instruction embedding ``e_tau`` is unavailable.
+    """
+    e_tau = embedding(state, _spec(task).text)
+    if e_tau is None:
+        return {jid: 0.0 for jid in sorted(state.instances)}
+    obj = {jid: cosine(e_tau, embedding(state, instance_description(state, jid, cfg.context_radius_m))) for jid in sorted(state.instances)}
+    best_node: dict[int, float] = {}
+    for n in state.topology.nodes:
+        cn = cosine(e_tau, embedding(state, n.text))
+        for jid in n.visible:
+            if jid in obj:
+                best_node[jid] = max(best_node.get(jid, -math.inf), cn)
+    return {jid: cfg.lambda_n * best_node.get(jid, 0.0) + cfg.lambda_o * obj[jid] for jid in obj}
+
+
+def _heat(state: MissionState, a: dict[int, float], xy: np.ndarray, sigma: float) -> np.ndarray:
+    """``max_j [a_j]_+ kappa_sigma(x, x_j)`` at points ``xy`` (K, 2), free-space mask not applied."""
+    ids = [j for j in sorted(a) if a[j] > 0.0]
+    if not ids or xy.shape[0] == 0:
+        return np.zeros(xy.shape[0])
+    centres = np.array([instance_xy(state, j) for j in ids])
+    weights = np.array([a[j] for j in ids])
+    d2 = ((xy[:, None, :] - centres[None, :, :]) ** 2).sum(axis=2)
+    return np.asarray((weights[None, :] * np.exp(-d2 / (2.0 * sigma**2))).max(axis=1))
+
+
+def field_at(state: MissionState, task: TaskLike, points: np.ndarray, cfg: FieldConfig, a: dict[int, float] | None = None) -> np.ndarray:
+    """``H^tau(x)`` (Eq. 2) at map-frame points (K, 2); 0 off known free cells.
+
+    ``a`` may pass precomputed ``compatibility`` values.
+    """
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    occ = state.occupancy
+    if occ is None or pts.shape[0] == 0:
+        return np.zeros(pts.shape[0])
+    comp = compatibility(state, task, cfg) if a is None else a
+    rows = np.floor((pts[:, 1] - occ.origin_y) / occ.resolution).astype(np.int64)
+    cols = np.floor((pts[:, 0] - occ.origin_x) / occ.resolution).astype(np.int64)
+    h, w = occ.shape
+    inside = (rows >= 0) & (rows < h) & (cols >= 0) & (cols < w)
+    free = np.zeros(pts.shape[0], dtype=bool)
+    free[inside] = occ.grid[rows[inside], cols[inside]] == FREE
+    return np.where(free, _heat(state, comp, pts, cfg.sigma), 0.0)
+
+
+def field_grid(state: MissionState, task: TaskLike, cfg: FieldConfig) -> np.ndarray:
+    """``H^tau`` over the whole occupancy grid (float32, zero outside known free space)."""
+    occ = state.occupancy
+    if occ is None:
+        return np.zeros((0, 0), dtype=np.float32)
+    out = np.zeros(occ.shape, dtype=np.float32)
+    rr, cc = np.nonzero(occ.grid == FREE)
+    if rr.size == 0:
+        return out
+    xy = np.stack([occ.origin_x + (cc + 0.5) * occ.resolution, occ.origin_y + (rr + 0.5) * occ.resolution], axis=1)
+    out[rr, cc] = _heat(state, compatibility(state, task, cfg), xy, cfg.sigma)
+    return out
+
+
+def proposal_scores(state: MissionState, task: TaskLike) -> dict[int, float]:
+    """``s^tau_n = cos(E_txt(c_tar), e_n)`` per topology node (0 where unavailable)."""
+    e_tar = embedding(state, _spec(task).target)
+    return {n.id: cosine(e_tar, embedding(state, n.text)) for n in state.topology.nodes}

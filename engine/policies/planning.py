@@ -1,0 +1,359 @@
+"""Geometric planning on the shared occupancy map ``M_geo`` (Sec. III-D building blocks).
+
+Traversability with clearance, metric geodesic distance fields over 8-connected cells
+(``scipy.sparse.csgraph.dijkstra`` on a CSR graph built vectorized on the cropped
+traversable bounding box), A* for single queries, path extraction, waypoint
+sparsification and the action count ``A_i`` of Eq. 3.
+
+Conventions: cells are ``(row, col)`` with row = y, col = x (as in ``OccupancyMap``).
+Moves are 8-connected with metric weights (``res`` or ``res * sqrt(2)``); a diagonal move
+is allowed only when both orthogonal neighbours are traversable (no corner cutting), in
+the distance field and in A* alike, so the two agree exactly.
+
+Clearance decision: only *occupied* cells count as obstacles for the clearance test;
+unknown cells are never traversable themselves, but an unknown cell near a free cell
+does not shrink that free cell's clearance. Frontier cells (free cells next to unknown)
+must stay reachable, and unknown space is optimistic by nature; a later observation
+that turns it into an obstacle makes the next plan avoid it.
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import ndimage
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import dijkstra
+
+from engine.reducers.state import FREE, OCCUPIED, OccupancyMap
+
+Cell = tuple[int, int]
+
+#: (dr, dc) of the eight moves; the first four are orthogonal
+MOVES: tuple[Cell, ...] = ((0, 1), (1, 0), (0, -1), (-1, 0), (1, 1), (1, -1), (-1, 1), (-1, -1))
+#: a non-traversable start is snapped to the nearest traversable cell within this radius
+SNAP_RADIUS_M = 0.3
+
+
+def traversable(occ: OccupancyMap, clearance_m: float) -> np.ndarray:
+    """Bool grid of known-free cells farther than ``clearance_m`` from every occupied cell.
+
+    The Euclidean distance transform is computed on the known bounding box only (every
+    occupied cell lies inside it); cells outside are unknown and thus not traversable.
+    """
+    out = np.zeros(occ.shape, dtype=bool)
+    r0, r1, c0, c1 = occ.known_bounds(margin=2)
+    grid = occ.grid[r0:r1, c0:c1]
+    free = grid == FREE
+    occupied = grid == OCCUPIED
+    if not occupied.any():
+        out[r0:r1, c0:c1] = free
+        return out
+    dist = ndimage.distance_transform_edt(~occupied) * occ.resolution
+    out[r0:r1, c0:c1] = free & (dist > clearance_m)
+    return out
+
+
+def _bbox(mask: np.ndarray) -> tuple[int, int, int, int] | None:
+    rows = np.flatnonzero(mask.any(axis=1))
+    if rows.size == 0:
+        return None
+    cols = np.flatnonzero(mask.any(axis=0))
+    return (int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1)
+
+
+def _neighbour_table(trav: np.ndarray, ids: np.ndarray) -> np.ndarray:
+    """(n, 8) node ids of each traversable cell's neighbours per ``MOVES`` (-1 where none)."""
+    h, w = trav.shape
+    n = int(ids.max()) + 1 if ids.size else 0
+    nbr = np.full((n, len(MOVES)), -1, dtype=np.int64)
+    for k, (dr, dc) in enumerate(MOVES):
+        rs = slice(max(0, -dr), h - max(0, dr))
+        cs = slice(max(0, -dc), w - max(0, dc))
+        rd = slice(max(0, dr), h - max(0, -dr))
+        cd = slice(max(0, dc), w - max(0, -dc))
+        ok = trav[rs, cs] & trav[rd, cd]
+        if dr != 0 and dc != 0:
+            # no corner cutting: both orthogonal neighbours traversable
+            ok &= trav[rd, cs] & trav[rs, cd]
+        nbr[ids[rs, cs][ok], k] = ids[rd, cd][ok]
+    return nbr
+
+
+@dataclass(frozen=True)
+class Graph:
+    """The 8-connected graph over a traversable grid, cropped to its bounding box.
+
+    ``full_idx[k]`` is the full-grid flat index of node ``k``; ``ids`` maps cropped cells
+    to node ids (-1 where not traversable). Build once per plan, query many times.
+    """
+
+    shape: tuple[int, int]
+    box: tuple[int, int, int, int]
+    ids: np.ndarray
+    full_idx: np.ndarray
+    csr: csr_matrix
+    resolution: float
+    trav: np.ndarray
+
+    def node(self, cell: Cell) -> int:
+        r0, r1, c0, c1 = self.box
+        r, c = cell
+        if not (r0 <= r < r1 and c0 <= c < c1):
+            return -1
+        return int(self.ids[r - r0, c - c0])
+
+
+def build_graph(trav: np.ndarray, resolution: float) -> Graph | None:
+    """CSR graph of ``trav`` (metric edge weights), built vectorized; ``None`` if empty."""
+    box = _bbox(trav)
+    if box is None:
+        return None
+    r0, r1, c0, c1 = box
+    sub = trav[r0:r1, c0:c1]
+    n = int(sub.sum())
+    ids = np.full(sub.shape, -1, dtype=np.int64)
+    ids[sub] = np.arange(n)
+    nbr = _neighbour_table(sub, ids)
+    valid = nbr >= 0
+    step = resolution * np.array([math.hypot(dr, dc) for dr, dc in MOVES])
+    indptr = np.concatenate(([0], np.cumsum(valid.sum(axis=1)))).astype(np.int64)
+    data = np.broadcast_to(step, nbr.shape)[valid]
+    csr = csr_matrix((data, nbr[valid], indptr), shape=(n, n))
+    rr, cc = np.nonzero(sub)
+    full_idx = (rr + r0) * trav.shape[1] + (cc + c0)
+    return Graph((int(trav.shape[0]), int(trav.shape[1])), box, ids, full_idx, csr, resolution, trav)
+
+
+def fields_from(graph: Graph, sources: Sequence[Cell], limit: float = np.inf) -> tuple[np.ndarray, np.ndarray]:
+    """Node-indexed distances and predecessors (node ids, -9999 none) for each source.
+
+    Sources must be nodes of ``graph``; rows follow ``sources``. ``limit`` bounds the search.
+    """
+    idx = [graph.node(s) for s in sources]
+    if not idx:
+        n = graph.full_idx.size
+        return np.zeros((0, n)), np.zeros((0, n), dtype=np.int64)
+    dd, pp = dijkstra(graph.csr, directed=True, indices=idx, return_predecessors=True, limit=limit)
+    return np.atleast_2d(dd), np.atleast_2d(pp).astype(np.int64)
+
+
+def to_full(graph: Graph, dist: np.ndarray, pred: np.ndarray, source: Cell) -> tuple[np.ndarray, np.ndarray]:
+    """Full-grid ``(dist, pred)`` as ``distance_field`` returns them, from node-indexed rows."""
+    h, w = graph.shape
+    dfull = np.full(h * w, np.inf)
+    pfull = np.full(h * w, -1, dtype=np.int64)
+    dfull[graph.full_idx] = dist
+    pv = np.where(pred >= 0, graph.full_idx[np.maximum(pred, 0)], -1)
+    sid = graph.node(source)
+    pv[sid] = graph.full_idx[sid]
+    pfull[graph.full_idx] = pv
+    return dfull.reshape(h, w), pfull.reshape(h, w)
+
+
+def snap_to_traversable(trav: np.ndarray, cell: Cell, resolution: float, radius_m: float = SNAP_RADIUS_M) -> Cell | None:
+    """``cell`` itself when traversable, else the nearest traversable cell within ``radius_m``.
+
+    Ties are broken by (distance, row, col); ``None`` when there is none.
+    """
+    r, c = cell
+    h, w = trav.shape
+    if 0 <= r < h and 0 <= c < w and trav[r, c]:
+        return cell
+    k = int(math.ceil(radius_m / resolution))
+    ra, rb = max(0, r - k), min(h, r + k + 1)
+    ca, cb = max(0, c - k), min(w, c + k + 1)
+    if ra >= rb or ca >= cb:
+        return None
+    rr, cc = np.nonzero(trav[ra:rb, ca:cb])
+    if rr.size == 0:
+        return None
+    rr = rr + ra
+    cc = cc + ca
+    d2 = (rr - r) ** 2 + (cc - c) ** 2
+    ok = d2 * resolution**2 <= radius_m**2 + 1e-12
+    if not ok.any():
+        return None
+    order = np.lexsort((cc[ok], rr[ok], d2[ok]))
+    i = int(order[0])
+    return (int(rr[ok][i]), int(cc[ok][i]))
+
+
+def distance_field(trav: np.ndarray, start: Cell, resolution: float) -> tuple[np.ndarray, np.ndarray]:
+    """Geodesic distances (m) from ``start`` over 8-connected traversable cells.
+
+    Returns ``(dist, pred)`` of ``trav``'s shape: ``dist`` is ``inf`` where unreachable;
+    ``pred`` holds the flat (full-grid) index of each cell's predecessor, the source's own
+    index at the source and ``-1`` where unreachable. A non-traversable ``start`` is
+    snapped to the nearest traversable cell within 0.3 m (``SNAP_RADIUS_M``); if there is
+    none every cell is unreachable.
+    """
+    src = snap_to_traversable(trav, start, resolution)
+    graph = build_graph(trav, resolution) if src is not None else None
+    if src is None or graph is None:
+        return np.full(trav.shape, np.inf), np.full(trav.shape, -1, dtype=np.int64)
+    dd, pp = fields_from(graph, [src])
+    return to_full(graph, dd[0], pp[0], src)
+
+
+def extract_path(pred: np.ndarray, start: Cell, goal: Cell) -> list[Cell]:
+    """Cells from the field's source to ``goal`` by following ``pred``; ``[]`` if unreachable.
+
+    When ``start`` was snapped (the source differs from ``start``), ``start`` is prepended.
+    """
+    w = pred.shape[1]
+    cur = goal[0] * w + goal[1]
+    flat = pred.reshape(-1)
+    if flat[cur] < 0:
+        return []
+    out: list[Cell] = []
+    while True:
+        out.append((cur // w, cur % w))
+        nxt = int(flat[cur])
+        if nxt == cur:
+            break
+        cur = nxt
+    out.reverse()
+    if out[0] != start:
+        out.insert(0, start)
+    return out
+
+
+def extract_paths(pred: np.ndarray, goals: np.ndarray) -> list[np.ndarray]:
+    """Vectorized ``extract_path`` for many goals: flat-index arrays from source to goal.
+
+    ``goals`` are flat indices; an unreachable goal gives an empty array. All walks
+    advance together, one numpy step per path cell of the longest path.
+    """
+    flat = pred.reshape(-1)
+    goals = np.asarray(goals, dtype=np.int64)
+    if goals.size == 0:
+        return []
+    cur = goals.copy()
+    alive = flat[cur] >= 0
+    trail = [cur.copy()]
+    active = alive.copy()
+    while active.any():
+        nxt = np.where(active, flat[cur], cur)
+        active = active & (nxt != cur)
+        cur = nxt
+        trail.append(cur.copy())
+    steps = np.stack(trail, axis=1)  # (G, L): goal, ..., source, source...
+    out: list[np.ndarray] = []
+    for g in range(goals.size):
+        if not alive[g]:
+            out.append(np.zeros(0, dtype=np.int64))
+            continue
+        row = steps[g]
+        # positions up to and including the first occurrence of the source
+        diff = np.flatnonzero(row[1:] == row[:-1])
+        end = int(diff[0]) + 1 if diff.size else row.size
+        out.append(row[:end][::-1].copy())
+    return out
+
+
+def astar(trav: np.ndarray, start: Cell, goal: Cell, resolution: float) -> tuple[list[Cell], float] | None:
+    """A* (heapq, octile heuristic) from ``start`` to ``goal``: ``(cells, length_m)`` or ``None``.
+
+    Same move set and start snapping as ``distance_field``; ``goal`` must be traversable.
+    """
+    src = snap_to_traversable(trav, start, resolution)
+    h, w = trav.shape
+    gr, gc = goal
+    if src is None or not (0 <= gr < h and 0 <= gc < w) or not trav[gr, gc]:
+        return None
+    diag = math.sqrt(2.0) - 2.0
+
+    def heur(r: int, c: int) -> float:
+        dr, dc = abs(r - gr), abs(c - gc)
+        return resolution * (dr + dc + diag * min(dr, dc))
+
+    best: dict[Cell, float] = {src: 0.0}
+    parent: dict[Cell, Cell] = {}
+    heap: list[tuple[float, float, int, int]] = [(heur(*src), 0.0, src[0], src[1])]
+    closed: set[Cell] = set()
+    while heap:
+        _, g, r, c = heapq.heappop(heap)
+        if (r, c) in closed:
+            continue
+        if (r, c) == goal:
+            path = [goal]
+            while path[-1] != src:
+                path.append(parent[path[-1]])
+            path.reverse()
+            if path[0] != start:
+                path.insert(0, start)
+            return path, g
+        closed.add((r, c))
+        for k, (dr, dc) in enumerate(MOVES):
+            nr, nc = r + dr, c + dc
+            if not (0 <= nr < h and 0 <= nc < w) or not trav[nr, nc]:
+                continue
+            if k >= 4 and not (trav[r + dr, c] and trav[r, c + dc]):
+                continue
+            ng = g + resolution * (1.0 if k < 4 else math.sqrt(2.0))
+            if ng < best.get((nr, nc), math.inf) - 1e-12:
+                best[(nr, nc)] = ng
+                parent[(nr, nc)] = (r, c)
+                heapq.heappush(heap, (ng + heur(nr, nc), ng, nr, nc))
+    return None
+
+
+def xy_to_waypoints(xy: np.ndarray, spacing_m: float = 0.5) -> tuple[tuple[float, float], ...]:
+    """Waypoints along the polyline ``xy`` (K, 2): the first point past each multiple of
+    ``spacing_m`` of arc length, then always the last point; the first point is omitted."""
+    if xy.shape[0] == 0:
+        return ()
+    if xy.shape[0] == 1:
+        return ((float(xy[0, 0]), float(xy[0, 1])),)
+    cum = np.concatenate(([0.0], np.cumsum(np.hypot(np.diff(xy[:, 0]), np.diff(xy[:, 1])))))
+    bucket = np.floor(cum / spacing_m + 1e-9).astype(np.int64)
+    idx = np.flatnonzero(bucket[1:] != bucket[:-1]) + 1
+    idx = idx[idx < xy.shape[0] - 1]
+    keep = np.concatenate((idx, [xy.shape[0] - 1]))
+    return tuple((float(xy[i, 0]), float(xy[i, 1])) for i in keep)
+
+
+def cells_to_waypoints(occ: OccupancyMap, cells: Sequence[Cell], spacing_m: float = 0.5) -> tuple[tuple[float, float], ...]:
+    """Map-frame waypoints along ``cells`` about every ``spacing_m`` of arc length.
+
+    The first cell (where the robot stands) is not a waypoint; the last is always the goal.
+    """
+    if not cells:
+        return ()
+    arr = np.asarray(cells, dtype=np.float64).reshape(-1, 2)
+    xy = np.stack([occ.origin_x + (arr[:, 1] + 0.5) * occ.resolution, occ.origin_y + (arr[:, 0] + 0.5) * occ.resolution], axis=1)
+    return xy_to_waypoints(xy, spacing_m)
+
+
+def wrap_angle(a: float) -> float:
+    """Angle wrapped to ``(-pi, pi]``."""
+    a = math.fmod(a + math.pi, 2.0 * math.pi)
+    if a <= 0.0:
+        a += 2.0 * math.pi
+    return a - math.pi
+
+
+def action_count(points: Sequence[tuple[float, float]], start_pose_yaw: float, step_m: float = 0.25, turn_deg: float = 30.0) -> int:
+    """``A_i`` of Eq. 3: forward and turning primitives to follow ``points``.
+
+    ``points[0]`` is the robot's position, heading ``start_pose_yaw``; for each following
+    segment the robot turns in place ``round(|dyaw| / turn_deg)`` times, then moves
+    forward ``ceil(length / step_m)`` times. Zero-length segments are skipped.
+    """
+    turn = math.radians(turn_deg)
+    yaw = start_pose_yaw
+    n = 0
+    for (x0, y0), (x1, y1) in zip(points[:-1], points[1:], strict=False):
+        length = math.hypot(x1 - x0, y1 - y0)
+        if length < 1e-9:
+            continue
+        head = math.atan2(y1 - y0, x1 - x0)
+        n += int(round(abs(wrap_angle(head - yaw)) / turn))
+        n += int(math.ceil(length / step_m - 1e-9))
+        yaw = head
+    return n

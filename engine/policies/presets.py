@@ -1,0 +1,69 @@
+"""Named policy presets: CoRelNav, its ablations and the baselines (Tables I–III).
+
+Each preset is a set of overrides on the default ``PolicyConfig``; ``--set`` applies
+on top. ``single-agent`` also trims the mission to its first robot (see
+``prepare_mission``), so the ablation really has one robot, not an idle second one.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from engine.mission import Mission
+from engine.policies.config import PolicyConfig, apply_overrides
+from engine.policies.corelnav import CoRelNavPolicy
+
+PRESETS: dict[str, dict[str, Any]] = {
+    # the paper's method
+    "corelnav": {},
+    # Table I exploration baselines
+    "greedy": {"exploration.strategy": "greedy"},
+    "cost-utility": {"exploration.strategy": "cost_utility"},
+    # Table III ablations
+    "no-joint": {"exploration.strategy": "no_joint"},
+    "single-agent": {"planning.max_robots": 1},
+    "no-crossnode": {"verify.cross_node": False},
+    # Table II baselines
+    "embedding": {"verify.enabled": False},
+    # In the spirit of VLN-Game (Dual): uncoordinated robots verifying from single
+    # views. An approximation, not VLN-Game: the robots still share the map.
+    "dual-independent": {"exploration.strategy": "no_joint", "verify.cross_node": False, "shortlist.w_h": 0.0},
+}
+
+DESCRIPTIONS: dict[str, str] = {
+    "corelnav": "CoRelNav: field-guided shortlists, joint allocation, cross-node verification",
+    "greedy": "nearest non-conflicting frontier per robot (Visser et al.)",
+    "cost-utility": "each robot maximizes normalized gain minus weighted path cost (Julia et al.)",
+    "no-joint": "ablation: each robot takes its own best P_i (w/o Joint Allocation)",
+    "single-agent": "ablation: one robot, same mapping and verification",
+    "no-crossnode": "ablation: verification from single topology nodes only",
+    "embedding": "baseline: verification disabled, highest-similarity candidate",
+    "dual-independent": "approximation of VLN-Game (Dual): uncoordinated robots, single-view verification",
+}
+
+
+class UnknownPreset(ValueError):
+    pass
+
+
+def preset_config(name: str, overrides: dict[str, Any] | None = None) -> PolicyConfig:
+    if name not in PRESETS:
+        raise UnknownPreset(f"unknown policy preset '{name}' (expected one of: {', '.join(PRESETS)})")
+    cfg = apply_overrides(PolicyConfig(), PRESETS[name])
+    return apply_overrides(cfg, overrides or {})
+
+
+def make_policy(name: str, overrides: dict[str, Any] | None = None) -> CoRelNavPolicy:
+    return CoRelNavPolicy(preset=name, config=preset_config(name, overrides))
+
+
+def policy_from_log(preset: str, config: dict[str, Any]) -> CoRelNavPolicy:
+    """Rebuild the logged policy exactly (its full config is in ``MissionStarted``)."""
+    return CoRelNavPolicy(preset=preset, config=PolicyConfig.model_validate(config))
+
+
+def prepare_mission(mission: Mission, config: PolicyConfig) -> Mission:
+    n = config.planning.max_robots
+    if n > 0 and len(mission.robots) > n:
+        return mission.model_copy(update={"robots": mission.robots[:n]})
+    return mission

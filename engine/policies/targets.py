@@ -1,0 +1,182 @@
+"""Final robot-target assignment (Sec. III-E, "Final robot–target assignment").
+
+For each verified instance ``iota_j`` the approach set ``A_j`` holds up to
+``cfg.target.samples`` known-free traversable cells whose distance to the observed
+footprint lies in ``[approach_min_m, approach_max_m]``; the footprint is the cells of
+``P_live_j`` plus, when the target stands on a carrier (``relations.on`` holds and the
+target's bottom is at least ``CARRIER_MIN_Z`` above the floor, e.g. a lamp on a table),
+the carrier's cells. One sample per angular sector around the target (``samples``
+sectors), the one closest to the middle of the band. Then::
+
+    C_ij = min_{a in A_j} cost_path(x_i, a)         (planning.distance_field, metres)
+
+and the Hungarian algorithm (``scipy.optimize.linear_sum_assignment``) minimizes the
+total cost over reachable pairs, for tasks with status ``verified`` and robots not
+already holding a target. An unreachable target gets no robot this time; the task
+stays ``verified`` and the team keeps exploring, so the next call tries again on the
+grown map. A task closes (``arrivals``) when its robot is within ``arrive_m`` of the
+approach pose.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import ndimage
+from scipy.optimize import linear_sum_assignment
+
+from engine.events.types import TargetAssigned, TaskClosed, Waypoint
+from engine.policies.config import PolicyConfig, TargetConfig
+from engine.policies.planning import distance_field, traversable
+from engine.policies.relations import Box, on
+from engine.reducers.state import InstanceRecord, MissionState, OccupancyMap
+
+CARRIER_MIN_Z = 0.2
+UNREACHABLE = 1e9
+
+
+def _box(inst: InstanceRecord) -> Box:
+    return Box(*inst.bbox)
+
+
+def carrier_of(state: MissionState, target_id: int) -> int | None:
+    """The instance the target stands on (``relations.on``), if it is off the floor."""
+    t = state.instances[target_id]
+    tb = _box(t)
+    if tb.zmin < CARRIER_MIN_Z:
+        return None
+    best: tuple[float, int] | None = None
+    for iid in sorted(state.instances):
+        inst = state.instances[iid]
+        if iid == target_id or inst.points.shape[0] == 0:
+            continue
+        cb = _box(inst)
+        if on(tb, cb):
+            key = (abs(tb.zmin - cb.zmax), iid)
+            best = key if best is None or key < best else best
+    return best[1] if best else None
+
+
+def footprint_cells(occ: OccupancyMap, insts: list[InstanceRecord]) -> tuple[np.ndarray, np.ndarray]:
+    """(rows, cols) of the cells covered by the instances' point caches."""
+    pts = np.concatenate([i.points[:, :2].astype(np.float64) for i in insts])
+    rows = np.floor((pts[:, 1] - occ.origin_y) / occ.resolution).astype(np.int64)
+    cols = np.floor((pts[:, 0] - occ.origin_x) / occ.resolution).astype(np.int64)
+    ok = (rows >= 0) & (rows < occ.shape[0]) & (cols >= 0) & (cols < occ.shape[1])
+    return rows[ok], cols[ok]
+
+
+@dataclass(frozen=True)
+class Approach:
+    cells: tuple[tuple[int, int], ...]
+    poses: tuple[Waypoint, ...]
+
+
+def approach_set(state: MissionState, target_id: int, trav: np.ndarray, cfg: TargetConfig) -> Approach:
+    """``A_j``: traversable cells at ``approach_min..max`` m from the (carrier-grown) footprint."""
+    occ = state.occupancy
+    if occ is None or target_id not in state.instances:
+        return Approach((), ())
+    insts = [state.instances[target_id]]
+    carrier = carrier_of(state, target_id)
+    if carrier is not None:
+        insts.append(state.instances[carrier])
+    fr, fc = footprint_cells(occ, insts)
+    if fr.size == 0:
+        return Approach((), ())
+    pad = int(math.ceil(cfg.approach_max_m / occ.resolution)) + 2
+    r0, r1 = max(0, int(fr.min()) - pad), min(occ.shape[0], int(fr.max()) + pad + 1)
+    c0, c1 = max(0, int(fc.min()) - pad), min(occ.shape[1], int(fc.max()) + pad + 1)
+    foot = np.zeros((r1 - r0, c1 - c0), dtype=bool)
+    foot[fr - r0, fc - c0] = True
+    dist = ndimage.distance_transform_edt(~foot) * occ.resolution
+    band = trav[r0:r1, c0:c1] & ~foot & (dist >= cfg.approach_min_m) & (dist <= cfg.approach_max_m)
+    rr, cc = np.nonzero(band)
+    if rr.size == 0:
+        return Approach((), ())
+    tx, ty = state.instances[target_id].center[:2]
+    xs = occ.origin_x + (cc + c0 + 0.5) * occ.resolution
+    ys = occ.origin_y + (rr + r0 + 0.5) * occ.resolution
+    ang = np.arctan2(ys - ty, xs - tx)
+    sector = np.floor((ang + math.pi) / (2 * math.pi) * cfg.samples).astype(np.int64) % cfg.samples
+    mid = 0.5 * (cfg.approach_min_m + cfg.approach_max_m)
+    off = np.round(np.abs(dist[rr, cc] - mid), 9)
+    order = np.lexsort((cc, rr, off, sector))
+    first = np.ones(order.size, dtype=bool)
+    first[1:] = sector[order][1:] != sector[order][:-1]
+    pick = order[first]
+    cells = tuple((int(rr[i] + r0), int(cc[i] + c0)) for i in pick)
+    poses = tuple(
+        Waypoint(x=round(float(xs[i]), 4), y=round(float(ys[i]), 4), yaw=round(math.atan2(ty - float(ys[i]), tx - float(xs[i])), 6))
+        for i in pick
+    )
+    return Approach(cells, poses)
+
+
+def _holding(state: MissionState) -> set[str]:
+    return {t.robot for t in state.tasks if t.status == "assigned" and t.robot is not None}
+
+
+def cost_matrix(
+    state: MissionState, cfg: PolicyConfig
+) -> tuple[list[str], list[str], np.ndarray, dict[tuple[int, int], Waypoint]]:
+    """(task ids, robot ids, ``C_ij`` (inf = unreachable), best approach per pair (i, j))."""
+    occ = state.occupancy
+    tasks = [t for t in state.tasks if t.status == "verified" and t.instance is not None and t.instance in state.instances]
+    busy = _holding(state)
+    robots = [r for r in state.robots if r.status == "active" and r.id not in busy]
+    cost = np.full((len(robots), len(tasks)), np.inf)
+    best: dict[tuple[int, int], Waypoint] = {}
+    if occ is None or not tasks or not robots:
+        return [t.spec.id for t in tasks], [r.id for r in robots], cost, best
+    trav = traversable(occ, cfg.planning.clearance_m)
+    sets = [approach_set(state, int(t.instance), trav, cfg.target) for t in tasks if t.instance is not None]
+    for i, r in enumerate(robots):
+        dist, _pred = distance_field(trav, occ.to_cell(r.pose.x, r.pose.y), occ.resolution)
+        for j, a in enumerate(sets):
+            if not a.cells:
+                continue
+            d = np.array([dist[c] for c in a.cells])
+            k = int(np.argmin(d))
+            if np.isfinite(d[k]):
+                cost[i, j] = float(d[k])
+                best[(i, j)] = a.poses[k]
+    return [t.spec.id for t in tasks], [r.id for r in robots], cost, best
+
+
+def hungarian(cost: np.ndarray) -> list[tuple[int, int]]:
+    """Min-cost assignment over finite (reachable) pairs of a (robots x tasks) matrix."""
+    if cost.size == 0:
+        return []
+    finite = np.where(np.isfinite(cost), cost, UNREACHABLE)
+    rows, cols = linear_sum_assignment(finite)
+    return [(int(i), int(j)) for i, j in zip(rows, cols, strict=True) if np.isfinite(cost[i, j])]
+
+
+def assign_targets(state: MissionState, cfg: PolicyConfig) -> list[TargetAssigned]:
+    """``TargetAssigned`` for the Hungarian-optimal reachable (robot, verified task) pairs."""
+    if not any(t.status == "verified" for t in state.tasks):
+        return []
+    task_ids, robot_ids, cost, best = cost_matrix(state, cfg)
+    out = []
+    for i, j in hungarian(cost):
+        inst = state.task(task_ids[j]).instance
+        assert inst is not None
+        out.append(
+            TargetAssigned(tick=state.tick, task=task_ids[j], robot=robot_ids[i], instance=inst, approach=best[(i, j)], cost=round(float(cost[i, j]), 4))
+        )
+    return out
+
+
+def arrivals(state: MissionState, cfg: PolicyConfig) -> list[TaskClosed]:
+    """``TaskClosed`` for assigned tasks whose robot is within ``arrive_m`` of the approach."""
+    out = []
+    for t in state.tasks:
+        if t.status != "assigned" or t.robot is None or t.approach is None or t.instance is None:
+            continue
+        r = state.robot(t.robot)
+        if math.hypot(r.pose.x - t.approach.x, r.pose.y - t.approach.y) <= cfg.target.arrive_m:
+            out.append(TaskClosed(tick=state.tick, task=t.spec.id, robot=r.id, instance=t.instance, reason="arrived"))
+    return out

@@ -1,0 +1,131 @@
+"""What-if forks: continue a logged mission from tick K with another policy.
+
+The fork's log holds the parent's events up to the observations of tick K (the state
+*at* tick K, before any decision of that tick), then the new policy's run. The adapter
+is brought to tick K by replaying the parent's commands into a fresh adapter built
+from the logged mission — for the simulator that rebuilds the world and moves every
+robot exactly as recorded; the observations it returns are checked against the log, so
+a simulator that no longer reproduces the parent is reported, not silently forked.
+
+Model answers come from the parent's log where the request is identical, and from the
+configured provider otherwise (gateway mode ``whatif``).
+
+Which policy made which decision is recorded in the MCAP metadata record
+``corelnav.fork`` (parent digest, fork tick, parent preset and config), not in an
+event: so a fork from tick 0 with the logged policy *is* the original run — same
+events, same digest — and ``replay`` checks decisions before K against the parent's
+policy and from K on against the fork's.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+from engine.adapter import Adapter
+from engine.events.base import Event
+from engine.events.codec import content_digest
+from engine.events.log import log_digest
+from engine.events.types import CommandIssued, MissionEnded, MissionStarted, ModelResponded
+from engine.gateway import Gateway
+from engine.mission import Mission, mission_from_dict
+from engine.policies.base import Policy
+from engine.runtime import Recorder, RunResult, open_writer, run_loop
+
+FORK_METADATA = "corelnav.fork"
+
+
+class ForkError(ValueError):
+    """The fork cannot be made (bad tick, or the adapter no longer reproduces the log)."""
+
+
+def fork_prefix(events: Sequence[Event], from_tick: int) -> list[Event]:
+    """Events up to and including the observations of ``from_tick``, no decisions of it."""
+    out: list[Event] = []
+    for e in events:
+        if isinstance(e, MissionEnded):
+            break
+        if e.tick < from_tick or (e.tick == from_tick and not type(e).DECISION and not isinstance(e, ModelResponded)):
+            out.append(e)
+        elif e.tick > from_tick:
+            break
+    return out
+
+
+def last_tick(events: Sequence[Event]) -> int:
+    return max((e.tick for e in events if not isinstance(e, MissionEnded)), default=0)
+
+
+def whatif(
+    events: Sequence[Event],
+    from_tick: int,
+    policy: Policy,
+    make_adapter: Callable[[Mission], Adapter],
+    gateway: Gateway,
+    out: str | Path | None,
+    parent_path: str = "",
+    models_info: dict[str, Any] | None = None,
+) -> RunResult:
+    if not events or not isinstance(events[0], MissionStarted):
+        raise ForkError("the parent log does not start with MissionStarted")
+    start: MissionStarted = events[0]
+    end_tick = last_tick(events)
+    if from_tick < 0 or from_tick > end_tick:
+        raise ForkError(f"--from-tick {from_tick}: the log has ticks 0..{end_tick}")
+    mission = mission_from_dict(start.mission, "MissionStarted.mission")
+    prefix = fork_prefix(events, from_tick)
+    fork_meta = {
+        "parent": parent_path,
+        "parent_digest": log_digest(list(events)),
+        "from_tick": str(from_tick),
+        "parent_preset": start.preset,
+        "parent_policy": json.dumps(start.policy, sort_keys=True),
+    }
+    rec = Recorder(open_writer(out, mission, policy.preset, {FORK_METADATA: json.dumps(fork_meta, sort_keys=True)}))
+    adapter = make_adapter(mission)
+    new_start = start.model_copy(
+        update={
+            "policy": policy.config.model_dump(mode="json"),
+            "preset": policy.preset,
+            "models": models_info if models_info is not None else start.models,
+        }
+    )
+
+    def prologue() -> None:
+        rec.record(new_start)
+        observed = [e for e in prefix[1:] if e.source == adapter.name or e.source.startswith(adapter.name)]
+        produced = list(adapter.start(mission))
+        commands: dict[int, list[CommandIssued]] = {}
+        for e in prefix:
+            if isinstance(e, CommandIssued):
+                commands.setdefault(e.tick, []).append(e)
+        for t in range(1, from_tick + 1):
+            produced.extend(adapter.execute(commands.get(t - 1, []), t))
+        _check_reproduced(observed, produced)
+        for e in prefix[1:]:
+            rec.record(e)
+
+    return run_loop(rec, mission, adapter, policy, gateway, out, from_tick, None, prologue)
+
+
+def _check_reproduced(logged: list[Event], produced: list[Event]) -> None:
+    if len(logged) != len(produced):
+        raise ForkError(f"the adapter produced {len(produced)} observations up to the fork tick, the log has {len(logged)}")
+    for a, b in zip(logged, produced, strict=True):
+        ca = a.decision_content()
+        cb = b.decision_content()
+        if content_digest(ca).digest() != content_digest(cb).digest():
+            raise ForkError(f"the adapter no longer reproduces the log at tick {a.tick} ({type(a).__name__}); fork from an earlier tick")
+
+
+def fork_info(metadata: dict[str, dict[str, str]]) -> dict[str, Any] | None:
+    """The fork record of a log's metadata, decoded; None for an original run."""
+    for name, md in metadata.items():
+        if name == "corelnav" and FORK_METADATA in md:
+            info: dict[str, Any] = json.loads(md[FORK_METADATA])
+            info["from_tick"] = int(info["from_tick"])
+            info["parent_policy"] = json.loads(info["parent_policy"])
+            return info
+    return None

@@ -1,0 +1,118 @@
+"""Robust standardization (Sec. III-E), evidence E_n(h) and its aggregate (Eq. 6)."""
+
+from __future__ import annotations
+
+import base64
+import math
+from dataclasses import replace
+
+import cv2
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from verif_scene import box_points, inst, make_state, node
+
+from engine.events.types import Clause, TaskSpec
+from engine.policies.candidates import candidate_nodes, standardize
+from engine.policies.config import VerifyConfig
+from engine.policies.evidence import build_evidence, node_roi, render_evidence
+from engine.policies.verification import request_payload
+
+TASK = TaskSpec(id="t0", text="the bed near a lamp", target="bed", clauses=(Clause(rho="c0", predicate="near", supports=("lamp",)),))
+
+
+def test_robust_z_on_hand_numbers() -> None:
+    scores = {0: 0.1, 1: 0.2, 2: 0.3, 3: 0.9}
+    st_ = standardize(scores, 1e-3)
+    # q_0.30 of [0.1, 0.2, 0.3, 0.9] (linear) = 0.1 + 0.9 * 0.1 = 0.19
+    assert math.isclose(st_.b, 0.19)
+    # |s - b| = [0.09, 0.01, 0.11, 0.71] -> median 0.10 -> r = 0.14826
+    assert math.isclose(st_.r, 0.14826)
+    assert math.isclose(st_.z[3], 0.71 / 0.14826)
+    assert math.isclose(st_.z[2], 0.11 / 0.14826)
+    cands = candidate_nodes(scores, VerifyConfig(theta_s=0.25, theta_z=0.5))
+    assert [c.node for c in cands] == [3, 2]  # s > 0.25 and z > 0.5, best first
+
+
+def test_constant_scores_use_eps_and_give_no_candidates() -> None:
+    st_ = standardize({0: 0.7, 1: 0.7}, 1e-3)
+    assert st_.r == 1e-3 and st_.z == {0: 0.0, 1: 0.0}
+    assert candidate_nodes({0: 0.7, 1: 0.7}, VerifyConfig()) == []
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    st.lists(st.floats(-1.0, 1.0, allow_nan=False), min_size=3, max_size=12),
+    st.floats(0.5, 3.0),
+    st.floats(-1.0, 1.0),
+)
+def test_z_is_invariant_to_affine_rescaling(values: list[float], a: float, c: float) -> None:
+    scores = dict(enumerate(values))
+    base = standardize(scores, 1e-12)
+    if base.r <= 1e-9:
+        return
+    moved = standardize({k: a * v + c for k, v in scores.items()}, 1e-12)
+    for k in scores:
+        assert math.isclose(base.z[k], moved.z[k], rel_tol=1e-6, abs_tol=1e-6)
+
+
+def scene():
+    instances = [
+        inst(10, "bed", (3.0, 3.0, 0.0, 4.0, 4.5, 0.6)),
+        inst(1, "lamp", (4.3, 3.5, 0.0, 4.6, 3.8, 1.5)),
+        inst(2, "chair", (0.2, 0.2, 0.0, 0.6, 0.6, 0.9)),  # far away: outside every ROI
+        inst(3, "plant", (2.2, 3.4, 0.0, 2.5, 3.7, 0.8)),  # inside the ROI, not seen from node 0
+    ]
+    return make_state([TASK], instances, [node(0, 3.5, 6.5, {10, 1, 2}), node(1, 6.0, 3.7, {10})])
+
+
+def test_roi_is_oriented_along_the_bearing_and_holds_the_target() -> None:
+    s = scene()
+    roi = node_roi(s.topology.node(0), (3.5, 3.75), 4.0)
+    assert math.isclose(roi.yaw, -math.pi / 2, abs_tol=1e-3)
+    assert roi.contains(np.array([[3.5, 3.75]]))[0]
+    # 1.9 m beside the target along v is inside, 2.1 m is not
+    assert roi.contains(np.array([[3.5 + 1.9, roi.cy]]))[0] and not roi.contains(np.array([[3.5 + 2.1, roi.cy]]))[0]
+
+
+def test_single_node_evidence_rows() -> None:
+    s = scene()
+    ev = build_evidence(s, TASK, 10, (0,), False, 4.0)
+    rows = {r["id"]: r for r in ev.rows}
+    assert set(rows) == {10, 1}  # the chair is outside the ROI, the plant not in I_0
+    assert rows[10]["target"] and not rows[1]["target"]
+    assert rows[1]["z_range"] == [0.025, 1.475] and rows[1]["height"] == 1.45
+    assert rows[10]["bbox"] == [3.025, 3.025, 0.025, 3.975, 4.475, 0.575]
+
+
+def test_aggregate_uses_live_points_and_union_of_rois() -> None:
+    s = scene()
+    agg = build_evidence(s, TASK, 10, (0, 1), True, 4.0)
+    assert {r["id"] for r in agg.rows} == {10, 1, 3}  # plant enters: P_live ∩ R_h, any observer
+    # evidence observed after the nodes were made enters the aggregate
+    grown = replace(s.instances[1], points=np.concatenate([s.instances[1].points, box_points(4.3, 3.5, 1.5, 4.6, 3.8, 1.9)]))
+    s2 = replace(s, instances={**s.instances, 1: grown})
+    agg2 = build_evidence(s2, TASK, 10, (0, 1), True, 4.0)
+    lamp = next(r for r in agg2.rows if r["id"] == 1)
+    assert lamp["z_range"][1] == 1.875
+
+
+def test_evidence_and_render_are_deterministic() -> None:
+    s = scene()
+    a = build_evidence(s, TASK, 10, (0, 1), True, 4.0)
+    b = build_evidence(s, TASK, 10, (0, 1), True, 4.0)
+    assert a == b
+    img1, img2 = render_evidence(s, a), render_evidence(s, b)
+    assert img1.shape == (256, 256, 3) and img1.dtype == np.uint8
+    assert np.array_equal(img1, img2)
+    assert ((img1[:, :, 0] == 230) & (img1[:, :, 1] == 25)).any()  # the target is drawn red
+    single = render_evidence(s, build_evidence(s, TASK, 10, (0,), False, 4.0))
+    assert (single == 0).all(axis=2).mean() < 0.01  # a single ROI fills its own image (black = labels only)
+    p1 = request_payload(s, a, True, 256)
+    p2 = request_payload(s, b, True, 256)
+    assert p1 == p2
+    png = cv2.imdecode(np.frombuffer(base64.b64decode(p1["image_png_b64"]), np.uint8), cv2.IMREAD_COLOR)
+    assert png is not None
+    assert np.array_equal(png[:, :, ::-1], img1)
+    assert set(p1) == {"task", "target_id", "instances", "roi", "aggregated", "image_png_b64"}
+    assert "image_png_b64" not in request_payload(s, a, False, 256)

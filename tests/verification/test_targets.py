@@ -1,0 +1,111 @@
+"""Final robot-target assignment: approach poses, path costs, Hungarian, arrivals."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+from verif_scene import inst, make_state
+
+from engine.events.base import Pose
+from engine.events.types import TaskSpec
+from engine.policies.config import PolicyConfig
+from engine.policies.planning import traversable
+from engine.policies.targets import (
+    approach_set,
+    arrivals,
+    assign_targets,
+    carrier_of,
+    cost_matrix,
+    hungarian,
+)
+from engine.reducers.state import OCCUPIED, MissionState, frozen_array
+
+SOFA = TaskSpec(id="t0", text="find a sofa", target="sofa")
+TV = TaskSpec(id="t1", text="find a tv", target="tv")
+
+
+def verified(state: MissionState, task: str, instance: int) -> MissionState:
+    return state.with_task(replace(state.task(task), status="verified", instance=instance))
+
+
+def two_target_scene() -> MissionState:
+    s = make_state(
+        [SOFA, TV],
+        [inst(5, "sofa", (1.0, 5.5, 0.0, 2.0, 6.5, 0.8)), inst(6, "tv", (6.0, 1.0, 0.0, 6.4, 2.0, 1.2))],
+        [],
+        robots=[("r0", 6.0, 6.5), ("r1", 1.5, 1.5)],
+    )
+    return verified(verified(s, "t0", 5), "t1", 6)
+
+
+def test_hungarian_two_by_two() -> None:
+    cost = np.array([[1.0, 2.0], [2.0, 10.0]])
+    assert sorted(hungarian(cost)) == [(0, 1), (1, 0)]  # 2 + 2 beats 1 + 10
+    assert hungarian(np.array([[np.inf, 3.0], [np.inf, np.inf]])) == [(0, 1)]
+    assert hungarian(np.zeros((0, 2))) == []
+
+
+def test_approach_poses_are_free_outside_footprint_and_in_band() -> None:
+    s = two_target_scene()
+    cfg = PolicyConfig()
+    assert s.occupancy is not None
+    trav = traversable(s.occupancy, cfg.planning.clearance_m)
+    a = approach_set(s, 5, trav, cfg.target)
+    assert 4 <= len(a.cells) <= cfg.target.samples
+    box = s.instances[5].bbox
+    for (r, c), p in zip(a.cells, a.poses, strict=True):
+        assert trav[r, c]
+        dx = max(box[0] - p.x, 0.0, p.x - box[3])
+        dy = max(box[1] - p.y, 0.0, p.y - box[4])
+        gap = math.hypot(dx, dy)
+        assert cfg.target.approach_min_m - 0.1 <= gap <= cfg.target.approach_max_m + 0.1
+        assert p.yaw is not None and abs(math.atan2(5.95 - p.y, 1.45 - p.x) - p.yaw) < 0.5
+
+
+def test_assignment_pairs_each_robot_with_the_nearer_target_and_closes_on_arrival() -> None:
+    s = two_target_scene()
+    cfg = PolicyConfig()
+    out = {e.task: e for e in assign_targets(s, cfg)}
+    # r1 (1.5, 1.5) is 4.5 m below the sofa and 4.6 m left of the tv; r0 (6, 6.5) the opposite:
+    # the Hungarian solution minimizes the total, whatever the greedy order
+    _, robots, cost, _ = cost_matrix(s, cfg)
+    total = cost[robots.index(out["t0"].robot), 0] + cost[robots.index(out["t1"].robot), 1]
+    assert total <= cost[0, 0] + cost[1, 1] + 1e-9 and total <= cost[0, 1] + cost[1, 0] + 1e-9
+    assert out["t0"].robot != out["t1"].robot
+    for e in out.values():
+        s = s.with_task(replace(s.task(e.task), status="assigned", robot=e.robot, approach=e.approach))
+    assert assign_targets(s, cfg) == []  # nothing verified left, robots hold targets
+    assert arrivals(s, cfg) == []
+    e0 = out["t0"]
+    s = s.with_robot(replace(s.robot(e0.robot), pose=Pose(x=e0.approach.x + 0.2, y=e0.approach.y)))
+    (closed,) = arrivals(s, cfg)
+    assert closed.task == "t0" and closed.robot == e0.robot and closed.instance == 5
+
+
+def test_unreachable_target_is_not_assigned() -> None:
+    s = two_target_scene()
+    assert s.occupancy is not None
+    g = s.occupancy.grid.copy()
+    g[:, 40] = OCCUPIED  # a wall at x = 4 m: the tv side is cut off from ...
+    s = replace(s, occupancy=replace(s.occupancy, grid=frozen_array(g)))
+    s = s.with_robot(replace(s.robot("r0"), pose=Pose(x=1.5, y=3.0)))  # ... both robots
+    out = assign_targets(s, PolicyConfig())
+    assert [e.task for e in out] == ["t0"]
+
+
+def test_carrier_footprint_excluded_for_object_on_a_table() -> None:
+    lamp = TaskSpec(id="t0", text="find a lamp", target="lamp")
+    s = make_state([lamp], [inst(7, "lamp", (3.4, 3.4, 0.75, 3.6, 3.6, 1.2)), inst(8, "table", (3.0, 3.0, 0.0, 4.0, 4.0, 0.75))], [])
+    s = verified(s, "t0", 7)
+    assert carrier_of(s, 7) == 8
+    cfg = PolicyConfig()
+    assert s.occupancy is not None
+    a = approach_set(s, 7, traversable(s.occupancy, cfg.planning.clearance_m), cfg.target)
+    assert a.poses
+    for p in a.poses:
+        dx = max(3.0 - p.x, 0.0, p.x - 4.0)
+        dy = max(3.0 - p.y, 0.0, p.y - 4.0)
+        assert math.hypot(dx, dy) >= cfg.target.approach_min_m - 0.1  # outside the table
+
