@@ -257,8 +257,8 @@ def replay(log: str, check: bool, as_json: bool, sets: tuple[str, ...], preset: 
             else:
                 d = result.divergence
                 click.echo(f"  DIVERGENCE at tick {d.tick}, event seq {d.seq} ({d.event})")
-                click.echo(f"    recorded: {d.expected}")
-                click.echo(f"    now:      {d.actual}")
+                click.echo(f"    recorded: {_clip(d.expected)}")
+                click.echo(f"    now:      {_clip(d.actual)}")
     if check and result.divergence is not None:
         sys.exit(1)
 
@@ -294,8 +294,13 @@ def _print_difference(diff: Any) -> None:
         click.echo("  no decision differs")
         return
     click.echo(f"  first differing decision #{diff.index}: tick {diff.tick_a} {diff.event_a}  vs  tick {diff.tick_b} {diff.event_b}")
-    click.echo(f"    A: {diff.a}")
-    click.echo(f"    B: {diff.b}")
+    click.echo(f"    A: {_clip(diff.a)}")
+    click.echo(f"    B: {_clip(diff.b)}")
+
+
+def _clip(text: Any, n: int = 400) -> str:
+    s = str(text)
+    return s if len(s) <= n else s[:n] + f"… ({len(s)} chars; --json for all)"
 
 
 @main.command()

@@ -166,7 +166,13 @@ def run_mission(
     keep_tick_hashes: bool = False,
     models_info: dict[str, Any] | None = None,
 ) -> RunResult:
-    """Run a mission closed-loop; the log (if ``out``) alone suffices to replay it."""
+    """Run a mission closed-loop; the log (if ``out``) alone suffices to replay it.
+
+    A ``ticks`` cap is written into the logged mission's budget, so that a replay or a
+    fork of the log knows where the run was meant to stop.
+    """
+    if ticks is not None and ticks < mission.budget_ticks:
+        mission = mission.model_copy(update={"budget_ticks": max(1, ticks)})
     rec = Recorder(open_writer(out, mission, policy.preset))
 
     def prologue() -> None:

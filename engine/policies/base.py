@@ -42,7 +42,7 @@ def model_request(
     return ModelRequested(
         tick=state.tick,
         request_id=rid,
-        kind=kind,  # type: ignore[arg-type]
+        kind=kind,
         payload=payload,
         key=request_key(kind, payload),
         refs=refs or {},

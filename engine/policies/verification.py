@@ -54,6 +54,7 @@ from engine.policies.candidates import (
 )
 from engine.policies.config import PolicyConfig
 from engine.policies.evidence import Evidence, build_evidence, png_b64, render_evidence
+from engine.policies.field import proposal_scores
 from engine.reducers import reduce
 from engine.reducers.state import Hypothesis, MissionState
 
@@ -136,16 +137,8 @@ def gate(task: TaskSpec, target_id: int, answer: Mapping[str, Any], ev: Evidence
 
 
 def _request_for(state: MissionState, rid: str) -> ModelRequested | None:
-    """The original request if the state still holds it (pending, or a retained cache)."""
-    req = state.models.pending.get(rid)
-    if req is not None:
-        return req
-    kept = getattr(state.models, "requests", None)
-    if isinstance(kept, Mapping):
-        found = kept.get(rid)
-        if isinstance(found, ModelRequested):
-            return found
-    return None
+    """The original request: still pending, or answered (the reducer keeps those)."""
+    return state.models.pending.get(rid) or state.models.answered.get(rid)
 
 
 def _plan_of(state: MissionState, h: Hypothesis, rid: str, cfg: PolicyConfig) -> VerifyPlan | None:
@@ -235,8 +228,6 @@ def _requests_this_tick(state: MissionState) -> int:
 def _scores_for(state: MissionState, task: TaskSpec, scores: Mapping[str, Mapping[int, float]] | None) -> Mapping[int, float]:
     if scores is not None:
         return scores.get(task.id, {})
-    from engine.policies.field import proposal_scores
-
     return proposal_scores(state, task)
 
 

@@ -25,11 +25,14 @@ def on_model_responded(state: MissionState, e: ModelResponded) -> MissionState:
         for i, text in enumerate(items):
             if i < e.vectors.shape[0]:
                 embeddings[str(text)] = frozen_array(e.vectors[i])
+    answered = cache.answered
+    if req is not None and req.kind == "verify_relation":
+        answered = {**answered, e.request_id: req}
     responses = dict(cache.responses)
     responses[e.request_id] = {"ok": e.ok, "payload": e.payload, "error": e.error, "transport_failure": e.transport_failure}
     tokens = cache.tokens + sum(int(v) for k, v in e.usage.items() if k in ("prompt_tokens", "completion_tokens"))
     failures = cache.failures + int(not e.ok)
     return replace(
         state,
-        models=replace(cache, pending=pending, embeddings=embeddings, responses=responses, tokens=tokens, failures=failures),
+        models=replace(cache, pending=pending, embeddings=embeddings, responses=responses, answered=answered, tokens=tokens, failures=failures),
     )

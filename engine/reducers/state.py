@@ -227,6 +227,8 @@ class ModelCache:
     embeddings: dict[str, np.ndarray] = field(default_factory=dict)
     pending: dict[str, ModelRequested] = field(default_factory=dict)
     responses: dict[str, dict[str, Any]] = field(default_factory=dict)
+    #: answered verification requests, kept so a judgment sees exactly what was asked
+    answered: dict[str, ModelRequested] = field(default_factory=dict)
     tokens: int = 0
     failures: int = 0
 

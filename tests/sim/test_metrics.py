@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import pytest
-from helpers import box_world
+from sim_scenes import box_world
 
 from adapters.sim.metrics import score, spl_term
 from engine.events.base import Pose

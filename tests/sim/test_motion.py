@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 
-from helpers import box_world
+from sim_scenes import box_world
 
 from adapters.sim import SimAdapter
 from adapters.sim.motion import (

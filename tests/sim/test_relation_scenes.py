@@ -4,7 +4,7 @@ same-category distractor, and the distractor still matches part of the descripti
 from __future__ import annotations
 
 import pytest
-from helpers import box_world
+from sim_scenes import box_world
 
 from adapters.sim.episodes import _unique_with_distractors, clause_holds, partial_match
 from engine.events.types import Clause

@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from helpers import box_world
+from sim_scenes import box_world
 
 from adapters.sim.render import Scene, panorama_yaws, render, render_panorama
 from adapters.sim.world import Rect, footprint_distance, generate_world, visible_from
