@@ -11,6 +11,6 @@ def make_adapter(mission: Mission) -> Adapter:
         from adapters.sim.adapter import SimAdapter
 
         return SimAdapter()
-    from adapters.robot.bridge import RobotAdapter  # type: ignore[import-not-found]
+    from adapters.robot.bridge import RobotAdapter
 
-    return RobotAdapter(mission)  # type: ignore[no-any-return]
+    return RobotAdapter(mission)

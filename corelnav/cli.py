@@ -21,7 +21,13 @@ from engine.events.types import MissionEnded, MissionStarted
 from engine.gateway import ReplayMiss
 from engine.mission import Mission, MissionError, load_mission, mission_from_dict
 from engine.policies.config import ConfigKeyError, parse_set_options
-from engine.policies.presets import PRESETS, UnknownPreset, make_policy, policy_from_log, prepare_mission
+from engine.policies.presets import (
+    PRESETS,
+    UnknownPreset,
+    make_policy,
+    policy_from_log,
+    prepare_mission,
+)
 
 USER_ERRORS = (MissionError, ConfigKeyError, LogError, UnknownPreset, ReplayMiss)
 
@@ -79,6 +85,24 @@ def _overrides(items: tuple[str, ...]) -> dict[str, str]:
     return parse_set_options(items)
 
 
+def validate_tasks(mission: Mission, where: str) -> None:
+    """Bad input before anything runs: unknown categories, an unparseable instruction."""
+    from engine.vocabulary import CATEGORIES
+
+    known = set(CATEGORIES)
+    for t in mission.tasks:
+        for cat in (t.target, *(c for cl in t.clauses for c in cl.supports)):
+            if cat not in known:
+                raise BadInput(f"{where}: field 'tasks.{t.id}': unknown category '{cat}'")
+    if not mission.tasks and mission.models.parser == "rules":
+        from adapters.models.parser import ParseError, parse_instruction
+
+        try:
+            parse_instruction(mission.instruction)
+        except ParseError as e:
+            raise BadInput(f"{where}: field 'instruction': {e}") from None
+
+
 def _load_log(path: str) -> tuple[list[Any], Any]:
     events, report = read_log(path)
     if not events:
@@ -124,6 +148,7 @@ def run(mission_path: str, out: str | None, seed: int | None, preset: str, sets:
     from engine.runtime import run_mission
 
     mission = load_mission(mission_path)
+    validate_tasks(mission, mission_path)
     if seed is not None:
         mission = mission.model_copy(update={"seed": seed})
     policy = make_policy(preset, _overrides(sets))

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from typing import Any
 
-from engine.gateway import Gateway, GatewayMode, Provider
 from engine.events.types import ModelResponded
+from engine.gateway import Gateway, GatewayMode, Provider
 from engine.mission import ModelsSpec
 
 

@@ -253,7 +253,7 @@ def _end(rec: Recorder, mission: Mission, adapter: Adapter, reason: str, tick: i
         except Exception as e:  # scoring must not lose the log
             outcome["score_error"] = f"{type(e).__name__}: {e}"
     try:
-        rec.record(MissionEnded(tick=tick, reason=reason, outcome=outcome))  # type: ignore[arg-type]
+        rec.record(MissionEnded(tick=tick, reason=reason, outcome=outcome))
     except Exception:
         pass
     return outcome

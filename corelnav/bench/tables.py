@@ -121,6 +121,14 @@ def support_class(ep: Episode) -> str | None:
     return "multi" if "multi" in kinds else "one"
 
 
+def _region_is(region: str) -> Callable[[Episode], bool]:
+    return lambda e: bool(e["region"] == region)
+
+
+def _class_is(cls: str) -> Callable[[Episode], bool]:
+    return lambda e: support_class(e) == cls
+
+
 def build_tables(episodes: Sequence[Episode], methods: Sequence[str] | None = None) -> dict[str, Any]:
     groups = by_method(_ok(episodes))
     order = [m for m in (methods or list(groups)) if m in groups]
@@ -145,14 +153,14 @@ def build_tables(episodes: Sequence[Episode], methods: Sequence[str] | None = No
         for region in ("same", "cross"):
             eps = [e for e in groups[m] if e["region"] == region]
             table1[m][region] = {"sr": figure(eps, overall_sr), "spl": figure(eps, spl), "episodes": len(eps),
-                                 "vs_ref": diffs(m, lambda e, r=region: e["region"] == r, ["sr", "spl"])}
+                                 "vs_ref": diffs(m, _region_is(region), ["sr", "spl"])}
     table3: dict[str, Any] = {}
     for m in order:
         table3[m] = {}
         for cls in ("one", "multi"):
             eps = [e for e in groups[m] if support_class(e) == cls]
             table3[m][cls] = {"sr": figure(eps, overall_sr), "spl": figure(eps, spl), "episodes": len(eps),
-                              "vs_ref": diffs(m, lambda e, c=cls: support_class(e) == c, ["sr", "spl"])}
+                              "vs_ref": diffs(m, _class_is(cls), ["sr", "spl"])}
     team: dict[str, Any] = {}
     sizes = sorted({e["n_robots"] for e in episodes})
     if len(sizes) > 1:

@@ -40,6 +40,7 @@ class ShortlistConfig(Section):
     rollout_len_m: float = Field(1.5, ge=0.0)
     rollout_samples: int = Field(3, ge=1)
     min_frontier_cells: int = Field(6, ge=1)
+    frontier_reach_m: float = Field(1.0, ge=0.0, description="goal may stand this far from a frontier with no traversable cell")
     max_frontiers: int = Field(32, ge=1, description="frontier clusters kept per tick (largest first)")
     frontier_segment_m: float = Field(3.0, gt=0.0, description="long frontier clusters are split into tiles this wide")
     rollout_extend_m: float = Field(0.5, ge=0.0, description="rollout continues this far past f into unknown")
@@ -120,7 +121,7 @@ class TargetConfig(Section):
 
 
 class PlanningConfig(Section):
-    clearance_m: float = Field(0.2, ge=0.0)
+    clearance_m: float = Field(0.3, ge=0.0, description="robot radius 0.18 m plus margin for 30-degree turns and 0.25 m steps")
     node_spacing_m: float = Field(2.0, gt=0.0, description="panorama when this far from every node")
     max_robots: int = Field(0, ge=0, description="0 = all robots; 1 = single-agent")
     share_map: bool = True

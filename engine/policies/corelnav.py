@@ -18,13 +18,15 @@ next round), except in the last round, where everything runs.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 from engine.events.base import Event
 from engine.events.types import (
     CommandIssued,
     GoalsAssigned,
     ModelRequested,
-    TasksRegistered,
     TaskSpec,
+    TasksRegistered,
     Waypoint,
 )
 from engine.policies.base import model_request
@@ -48,7 +50,7 @@ class _Emitter:
         self.state = state
         self.out: list[Event] = []
 
-    def emit(self, events: list[Event] | tuple[Event, ...]) -> bool:
+    def emit(self, events: Sequence[Event]) -> bool:
         asked = False
         for e in events:
             e = e.model_copy(update={"tick": self.state.tick})
@@ -106,7 +108,7 @@ class CoRelNavPolicy:
     def _embeddings(self, em: _Emitter) -> bool:
         s = em.state
         pending = {t for r in s.models.pending.values() if r.kind == "embed_text" for t in r.payload.get("texts", ())}
-        missing = sorted({t for t in field_texts(s) if t not in s.models.embeddings and t not in pending})
+        missing = sorted({t for t in field_texts(s, self.config.field.context_radius_m) if t not in s.models.embeddings and t not in pending})
         if not missing:
             return False
         reqs: list[Event] = [

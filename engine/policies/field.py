@@ -61,29 +61,33 @@ def instance_xy(state: MissionState, inst_id: int) -> tuple[float, float]:
     return (c[0], c[1])
 
 
-def instance_description(state: MissionState, inst_id: int, radius: float = 2.0) -> str:
-    """``d_j``: ``"<category> near <c1>, <c2>"`` with nearby observed categories.
+def instance_descriptions(state: MissionState, radius: float = 2.0) -> dict[int, str]:
+    """``d_j`` for every instance: ``"<category> near <c1>, <c2>"`` (one pass, vectorized).
 
     Nearby = other instances whose planar centre lies within ``radius`` m, ordered by
     distance (ties by category), de-duplicated, own category excluded; just the category
     when nothing is near.
     """
-    inst = state.instances[inst_id]
-    x0, y0 = instance_xy(state, inst_id)
-    near: list[tuple[float, str]] = []
-    for jid in sorted(state.instances):
-        other = state.instances[jid]
-        if jid == inst_id or other.category == inst.category:
-            continue
-        x, y = instance_xy(state, jid)
-        d = math.hypot(x - x0, y - y0)
-        if d <= radius:
-            near.append((round(d, 6), other.category))
-    cats: list[str] = []
-    for _, cat in sorted(near):
-        if cat not in cats:
-            cats.append(cat)
-    return f"{inst.category} near {', '.join(cats)}" if cats else inst.category
+    ids = sorted(state.instances)
+    if not ids:
+        return {}
+    cats = [state.instances[j].category for j in ids]
+    xy = np.array([instance_xy(state, j) for j in ids], dtype=np.float64)
+    dist = np.round(np.hypot(xy[:, None, 0] - xy[None, :, 0], xy[:, None, 1] - xy[None, :, 1]), 6)
+    out: dict[int, str] = {}
+    for i, jid in enumerate(ids):
+        near = sorted((float(dist[i, k]), cats[k]) for k in np.flatnonzero(dist[i] <= radius) if k != i and cats[k] != cats[i])
+        names: list[str] = []
+        for _, cat in near:
+            if cat not in names:
+                names.append(cat)
+        out[jid] = f"{cats[i]} near {', '.join(names)}" if names else cats[i]
+    return out
+
+
+def instance_description(state: MissionState, inst_id: int, radius: float = 2.0) -> str:
+    """``d_j`` of one instance (see :func:`instance_descriptions`)."""
+    return instance_descriptions(state, radius)[inst_id]
 
 
 def field_texts(state: MissionState, radius: float = 2.0) -> list[str]:
@@ -105,8 +109,9 @@ def field_texts(state: MissionState, radius: float = 2.0) -> list[str]:
         add(t.spec.target)
     for n in state.topology.nodes:
         add(n.text)
-    for jid in sorted(state.instances):
-        add(instance_description(state, jid, radius))
+    descriptions = instance_descriptions(state, radius)
+    for jid in sorted(descriptions):
+        add(descriptions[jid])
     return out
 
 
@@ -119,7 +124,8 @@ def compatibility(state: MissionState, task: TaskLike, cfg: FieldConfig) -> dict
     e_tau = embedding(state, _spec(task).text)
     if e_tau is None:
         return {jid: 0.0 for jid in sorted(state.instances)}
-    obj = {jid: cosine(e_tau, embedding(state, instance_description(state, jid, cfg.context_radius_m))) for jid in sorted(state.instances)}
+    descriptions = instance_descriptions(state, cfg.context_radius_m)
+    obj = {jid: cosine(e_tau, embedding(state, descriptions[jid])) for jid in sorted(state.instances)}
     best_node: dict[int, float] = {}
     for n in state.topology.nodes:
         cn = cosine(e_tau, embedding(state, n.text))

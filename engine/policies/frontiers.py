@@ -203,7 +203,8 @@ def extract_frontiers(occ: OccupancyMap, trav: np.ndarray, cfg: ShortlistConfig)
         i = int(reps[s_idx])
         cell: Cell | None = (int(rr[i]) + r0, int(cc[i]) + c0)
         if not np.isfinite(d2[i]):
-            cell = snap_to_traversable(trav, (int(round(cy[s_idx])) + r0, int(round(cx[s_idx])) + c0), occ.resolution)
+            # a frontier hugging furniture or a wall is still worth a look from nearby
+            cell = snap_to_traversable(trav, (int(round(cy[s_idx])) + r0, int(round(cx[s_idx])) + c0), occ.resolution, cfg.frontier_reach_m)
         if cell is None:
             continue
         normal = _normal(occ.grid, cell, k)

@@ -36,7 +36,7 @@ Cell = tuple[int, int]
 #: (dr, dc) of the eight moves; the first four are orthogonal
 MOVES: tuple[Cell, ...] = ((0, 1), (1, 0), (0, -1), (-1, 0), (1, 1), (1, -1), (-1, 1), (-1, -1))
 #: a non-traversable start is snapped to the nearest traversable cell within this radius
-SNAP_RADIUS_M = 0.3
+SNAP_RADIUS_M = 0.5
 
 
 def traversable(occ: OccupancyMap, clearance_m: float) -> np.ndarray:

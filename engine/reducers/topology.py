@@ -16,7 +16,7 @@ import numpy as np
 from engine.events.types import PanoramaCaptured
 from engine.reducers.instances import fold_instances
 from engine.reducers.occupancy import fold_frames
-from engine.reducers.state import InstanceRecord, MissionState, TopoNode, Topology
+from engine.reducers.state import InstanceRecord, MissionState, Topology, TopoNode
 
 #: an instance must cover this fraction of a view to count as visible from the node
 MIN_VIEW_FRACTION = 0.002

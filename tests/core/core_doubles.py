@@ -13,7 +13,13 @@ from collections.abc import Sequence
 import numpy as np
 
 from engine.events.base import CameraIntrinsics, Event, Pose
-from engine.events.types import ActionExecuted, CommandIssued, FrameObserved, TasksRegistered, TaskSpec
+from engine.events.types import (
+    ActionExecuted,
+    CommandIssued,
+    FrameObserved,
+    TaskSpec,
+    TasksRegistered,
+)
 from engine.mission import Mission, RobotSpec
 from engine.policies.base import model_request
 from engine.policies.config import PolicyConfig

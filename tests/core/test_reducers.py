@@ -17,8 +17,8 @@ from engine.events.types import (
     MissionStarted,
     PanoramaCaptured,
     PanoramaView,
-    TasksRegistered,
     TaskSpec,
+    TasksRegistered,
     VerificationJudged,
     Waypoint,
 )

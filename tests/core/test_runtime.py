@@ -12,7 +12,13 @@ from core_doubles import ScriptedPolicy, WallAdapter, wall_mission
 
 from adapters.models.embedders import HashingEmbedder
 from engine.events.log import log_digest, read_log
-from engine.events.types import MissionEnded, MissionStarted, ModelRequested, ModelResponded, PolicyInvoked
+from engine.events.types import (
+    MissionEnded,
+    MissionStarted,
+    ModelRequested,
+    ModelResponded,
+    PolicyInvoked,
+)
 from engine.gateway import Gateway, ReplayMiss
 from engine.policies.config import PolicyConfig, apply_overrides
 from engine.replay import replay

@@ -1,0 +1,125 @@
+"""``corelnav live`` and ``corelnav ingest``: the robot bridge's commands.
+
+Register them in ``corelnav/cli.py`` with::
+
+    from corelnav.robot_commands import ingest, live
+    main.add_command(live)
+    main.add_command(ingest)
+
+``live MISSION`` runs the mission closed-loop on the robots named in the mission's
+``bridge`` section (see docs/robots.md); Ctrl-C or SIGTERM stop the robots and close the
+log with ``MissionEnded(reason="interrupted")``. ``ingest BAG --mission M --out LOG``
+turns a recorded ROS 2 bag into an engine log (open loop). Exit codes follow the CLI
+contract: 0 success, 2 bad input (one line on stderr), including robots that cannot be
+reached (the endpoints are input).
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+from pathlib import Path
+from types import FrameType
+
+import click
+
+from engine.mission import MissionError, load_mission
+from engine.policies.config import ConfigKeyError
+from engine.policies.presets import UnknownPreset
+
+_USER_ERRORS: tuple[type[Exception], ...] = (MissionError, ConfigKeyError, UnknownPreset)
+
+
+class _BadInput(click.ClickException):
+    exit_code = 2
+
+    def show(self, file: object = None) -> None:
+        click.echo(f"corelnav: error: {self.message}", err=True)
+
+
+def _sigterm_as_interrupt() -> None:
+    def handler(_sig: int, _frame: FrameType | None) -> None:
+        raise KeyboardInterrupt
+
+    try:
+        signal.signal(signal.SIGTERM, handler)
+    except ValueError:  # not the main thread (e.g. an embedding test runner)
+        pass
+
+
+@click.command()
+@click.argument("mission_path", metavar="MISSION")
+@click.option("--out", "out", type=click.Path(dir_okay=False), default=None, help="log file (.mcap)")
+@click.option("--policy", "preset", default="corelnav", show_default=True, help="policy preset")
+@click.option("--set", "sets", multiple=True, metavar="KEY=VALUE", help="policy setting, e.g. joint.w_u=1.5")
+@click.option("--ticks", type=int, default=None, help="tick budget (at most the mission's)")
+@click.option("--json", "as_json", is_flag=True, help="print the result as JSON")
+def live(mission_path: str, out: str | None, preset: str, sets: tuple[str, ...], ticks: int | None, as_json: bool) -> None:
+    """Run MISSION on ROS 2 robots through the Zenoh bridge and record its log."""
+    from adapters.robot.bridge import RobotAdapter, RobotBridgeError
+    from corelnav.providers import build_gateway, models_info
+    from engine.policies.config import parse_set_options
+    from engine.policies.presets import make_policy, prepare_mission
+    from engine.runtime import run_mission
+
+    if ticks is not None and ticks < 1:
+        raise _BadInput(f"--ticks: expected a positive number, got {ticks}")
+    try:
+        mission = load_mission(mission_path).model_copy(update={"backend": "robot"})
+        policy = make_policy(preset, parse_set_options(sets))
+        mission = prepare_mission(mission, policy.config)
+        adapter = RobotAdapter(mission)
+    except _USER_ERRORS as e:
+        raise _BadInput(str(e).splitlines()[0]) from None
+    out_path = out or str(Path("runs") / f"{mission.name}-{preset}-live.mcap")
+    _sigterm_as_interrupt()
+    try:
+        result = run_mission(mission, adapter, policy, build_gateway(mission.models), out=out_path, ticks=ticks,
+                             models_info=models_info(mission.models))
+    except RobotBridgeError as e:
+        raise _BadInput(f"{mission_path}: {e}") from None
+    except KeyboardInterrupt:
+        click.echo(f"interrupted; robots stopped; log: {out_path}", err=True)
+        raise SystemExit(130) from None
+    if as_json:
+        click.echo(json.dumps({"log": out_path, "digest": result.digest, "ticks": result.ticks, "reason": result.reason,
+                               "outcome": result.outcome, "rejected_goals": len(adapter.rejected)}, sort_keys=True, default=str))
+        return
+    click.echo(f"mission {mission.name}: {result.reason} after {result.ticks} ticks ({result.events} events)")
+    for tid, t in sorted(result.outcome.get("tasks", {}).items()):
+        by = f" by {t['closed_by']} at tick {t['tick']}" if t.get("closed_by") else ""
+        click.echo(f"  task {tid}: {t.get('status')}{by}")
+    if adapter.rejected:
+        click.echo(f"  {len(adapter.rejected)} goal(s) refused (farther than the bridge's max_goal_distance_m)")
+    click.echo(f"log: {out_path}")
+    click.echo(f"digest: {result.digest}")
+
+
+@click.command()
+@click.argument("bag", metavar="BAG")
+@click.option("--mission", "mission_path", required=True, help="mission file (tasks, robots, bridge topics)")
+@click.option("--out", "out", required=True, type=click.Path(dir_okay=False), help="engine log to write (.mcap)")
+@click.option("--policy", "preset", default="corelnav", show_default=True, help="policy preset")
+@click.option("--set", "sets", multiple=True, metavar="KEY=VALUE")
+@click.option("--json", "as_json", is_flag=True)
+def ingest(bag: str, mission_path: str, out: str, preset: str, sets: tuple[str, ...], as_json: bool) -> None:
+    """Turn a recorded ROS 2 BAG (MCAP or SQLite3) into an engine log, open-loop."""
+    from adapters.robot.ingest import BagError
+    from adapters.robot.ingest import ingest as run_ingest
+    from corelnav.providers import build_gateway, models_info
+    from engine.policies.config import parse_set_options
+    from engine.policies.presets import make_policy, prepare_mission
+
+    try:
+        mission = load_mission(mission_path)
+        policy = make_policy(preset, parse_set_options(sets))
+        mission = prepare_mission(mission, policy.config)
+        result = run_ingest(bag, mission, out, policy, build_gateway(mission.models), models_info(mission.models))
+    except (BagError, *_USER_ERRORS) as e:
+        raise _BadInput(str(e).splitlines()[0]) from None
+    if as_json:
+        click.echo(json.dumps({"log": out, "digest": result.digest, "ticks": result.ticks, "events": result.events,
+                               "reason": result.reason}, sort_keys=True))
+        return
+    click.echo(f"ingested {bag}: {result.ticks} ticks, {result.events} events ({result.reason}); log: {out}")
+    click.echo(f"digest: {result.digest}")

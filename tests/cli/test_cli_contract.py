@@ -1,0 +1,116 @@
+"""The command line contract: exit codes, one-line errors, JSON fields (DESIGN.md)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from click.testing import CliRunner
+
+from corelnav.cli import main
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _cli(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "corelnav.cli", *args], capture_output=True, text=True, cwd=ROOT)
+
+
+@pytest.fixture(scope="module")
+def mission_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("missions")
+    res = CliRunner().invoke(main, ["episodes", "--suite", "mixed", "--episodes", "1", "--seed", "3", "--embedder", "hash", "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    (path,) = sorted(out.glob("*.json"))
+    return path
+
+
+@pytest.fixture(scope="module")
+def run_log(mission_file: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    log = tmp_path_factory.mktemp("logs") / "run.mcap"
+    res = CliRunner().invoke(main, ["run", str(mission_file), "--out", str(log), "--ticks", "40", "--json"])
+    assert res.exit_code == 0, res.output
+    return log
+
+
+def test_run_records_a_log_and_prints_its_digest(run_log: Path) -> None:
+    res = CliRunner().invoke(main, ["inspect", str(run_log), "--json"])
+    info = json.loads(res.output)
+    for key in ("events", "ticks", "digest", "outcome", "truncated", "recovered_events"):
+        assert key in info
+    assert info["ticks"] == 39 and info["truncated"] is False and info["recovered_events"] == 0
+    assert set(info["outcome"]["tasks"]) == {"t0", "t1"}
+    assert "spl" in info["outcome"]["score"] and "success" in info["outcome"]["score"]
+
+
+def test_replay_check_json_reports_no_divergence(run_log: Path) -> None:
+    res = CliRunner().invoke(main, ["replay", str(run_log), "--check", "--json"])
+    assert res.exit_code == 0, res.output
+    info = json.loads(res.output)
+    assert info["divergence"] is None
+    assert info["digest"] == json.loads(CliRunner().invoke(main, ["inspect", str(run_log), "--json"]).output)["digest"]
+
+
+def test_replay_with_an_altered_setting_exits_1_and_names_the_decision(run_log: Path) -> None:
+    res = CliRunner().invoke(main, ["replay", str(run_log), "--check", "--json", "--set", "planning.node_spacing_m=0.5"])
+    assert res.exit_code == 1
+    div = json.loads(res.output)["divergence"]
+    assert div is not None and {"tick", "event", "expected", "actual"} <= set(div)
+
+
+def test_inspect_of_a_truncated_log_reports_the_loss(run_log: Path, tmp_path: Path) -> None:
+    cut = tmp_path / "cut.mcap"
+    data = run_log.read_bytes()
+    cut.write_bytes(data[: len(data) * 2 // 3])
+    res = CliRunner().invoke(main, ["inspect", str(cut), "--json"])
+    assert res.exit_code == 0, res.output
+    info = json.loads(res.output)
+    assert info["truncated"] is True and info["recovered_events"] > 0 and info["bytes_discarded"] > 0
+
+
+@pytest.mark.parametrize(
+    ("content", "args", "fragment"),
+    [
+        (None, ["inspect"], "not found"),
+        (b"", ["inspect"], "empty"),
+        (b"PK\x03\x04 a zip, not a log", ["replay", "--check"], "not an MCAP file"),
+        (b'{"name": "m", "instruction": "find a sofa", "robots": [], "tasks": []}', ["run"], "robots"),
+        (b'{"name": 3, "instruction": "find a sofa"', ["run"], "not valid JSON"),
+        (b'{"name": "m", "instruction": "x", "robots": [{"id": "r0", "start": {"x": 0, "y": 0}}], "colour": 1}', ["run"], "colour"),
+    ],
+)
+def test_bad_input_is_one_line_and_exit_2(tmp_path: Path, content: bytes | None, args: list[str], fragment: str) -> None:
+    path = tmp_path / ("x.mcap" if args[0] != "run" else "m.json")
+    if content is not None:
+        path.write_bytes(content)
+    proc = _cli(*args[:1], str(path), *args[1:])
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in proc.stderr
+    assert fragment in lines[0] and str(path.name) in lines[0]
+
+
+def test_unknown_set_key_and_preset_are_bad_input(mission_file: Path) -> None:
+    proc = _cli("run", str(mission_file), "--set", "joint.w_zz=1", "--ticks", "2")
+    assert proc.returncode == 2 and "joint.w_zz" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+    proc = _cli("run", str(mission_file), "--policy", "telepathy", "--ticks", "2")
+    assert proc.returncode == 2 and "telepathy" in proc.stderr
+
+
+def test_unknown_category_in_an_instruction_is_bad_input(tmp_path: Path, mission_file: Path) -> None:
+    m = json.loads(mission_file.read_text())
+    m["tasks"] = []
+    m["instruction"] = "find the hoverboard next to a sofa"
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps(m))
+    proc = _cli("run", str(bad), "--ticks", "3")
+    assert proc.returncode == 2, proc.stderr
+    assert "hoverboard" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+
+
+def test_debug_shows_the_traceback(tmp_path: Path) -> None:
+    proc = _cli("--debug", "inspect", str(tmp_path / "missing.mcap"))
+    assert proc.returncode == 2 and "Traceback" in proc.stderr
