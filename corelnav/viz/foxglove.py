@@ -44,8 +44,8 @@ from mcap.writer import CompressionType, Writer
 
 from corelnav.viz.timeline import (
     MAP_COLORS,
-    STATUS_COLORS,
     RGB,
+    STATUS_COLORS,
     TickSnapshot,
     field_config,
     heat_rgb,

@@ -12,7 +12,7 @@ from sqlalchemy.orm import Session
 
 from corelnav.bench import runner, store
 from corelnav.bench.session import report_tables, run_bench
-from corelnav.bench.tables import build_tables, paired_bootstrap, overall_sr
+from corelnav.bench.tables import build_tables, overall_sr, paired_bootstrap
 from corelnav.cli import main
 
 ARGS = dict(suite="mixed", seed=5, ticks=20, embedder="hash", overrides={}, sizes=[None], scheduler=None)
@@ -88,7 +88,9 @@ def test_an_episode_is_stored_whole_or_not_at_all(tmp_path: Path) -> None:
     bad = {"method": "corelnav", "suite": "mixed", "index": 0, "seed": 0, "n_robots": 2, "mission_name": "m", "mission_hash": "h",
            "status": "ok", "score": {"tasks": {"t0": {"relational": False, "success": True, "tick": 3},
                                               "t1": {"relational": True, "success": True, "tick": object()}}}}
-    with pytest.raises(Exception):
+    from sqlalchemy.exc import StatementError
+
+    with pytest.raises(StatementError):
         store.store_episode(engine, run_id, mid, bad)  # the second subtask cannot be written
     assert store.load_episodes(engine) == []
 
