@@ -115,7 +115,7 @@ def ingest(bag: str, mission_path: str, out: str, preset: str, sets: tuple[str, 
         policy = make_policy(preset, parse_set_options(sets))
         mission = prepare_mission(mission, policy.config)
         result = run_ingest(bag, mission, out, policy, build_gateway(mission.models), models_info(mission.models))
-    except (BagError, *_USER_ERRORS) as e:
+    except ((BagError,) + _USER_ERRORS) as e:
         raise _BadInput(str(e).splitlines()[0]) from None
     if as_json:
         click.echo(json.dumps({"log": out, "digest": result.digest, "ticks": result.ticks, "events": result.events,

@@ -77,6 +77,8 @@ TURN_RAD = math.radians(30.0)
 #: how many unfinished frames (distinct stamps) are kept per robot
 MAX_PARTIAL = 8
 MAX_POSES = 512
+#: how often start() repeats the ``started`` heartbeat until every robot answered
+HEARTBEAT_REPEAT_S = 0.25
 
 #: stream name → message type (pose and rgb depend on the robot's topics)
 STREAM_TYPES = {
@@ -431,9 +433,12 @@ class RobotAdapter:
         deadline = self._clock() + self.spec.start_timeout_s
         t0 = self._clock()
         frames: dict[str, Observation] = {}
+        next_hb = t0
         with self._lock:
             while True:
-                self._heartbeat("started", 0)
+                if self._clock() >= next_hb:  # repeated until heard: the first may precede routing
+                    self._heartbeat("started", 0)
+                    next_hb = self._clock() + HEARTBEAT_REPEAT_S
                 for r in self.ticks.robots:
                     if r not in frames:
                         obs = self.asm.fresh(r, None, t0)
@@ -441,7 +446,7 @@ class RobotAdapter:
                             frames[r] = obs
                 if len(frames) == len(self.ticks.robots) or self._clock() >= deadline:
                     break
-                self._lock.wait(min(0.25, max(0.0, deadline - self._clock())))
+                self._lock.wait(max(0.0, min(next_hb, deadline) - self._clock()))
         if not frames:
             self.close()
             raise RobotBridgeError(

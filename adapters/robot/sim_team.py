@@ -60,6 +60,8 @@ log = logging.getLogger("corelnav.sim_team")
 
 #: how long a lockstep step waits for the control messages its heartbeat announces
 CONTROL_WAIT_S = 3.0
+#: at most one re-publication of the start frames per this many seconds
+REPUBLISH_S = 0.2
 
 
 def camera_frame(link: RobotLink) -> str:
@@ -132,6 +134,7 @@ class SimTeam:
         self.run_id: str | None = None
         self.tick = 0
         self.last_events: list[Event] = []
+        self._republished = 0.0
         self.stopping = threading.Event()
         self.gid = os.urandom(16)
         self.seq: dict[str, int] = {}
@@ -224,6 +227,7 @@ class SimTeam:
         self.tick = 0
         self.last_events = self.sim.start(self.mission)
         self._publish(self.last_events)
+        self._republished = time.monotonic()
 
     def step(self, tick: int) -> None:
         with self.lock:
@@ -244,11 +248,13 @@ class SimTeam:
 
     def handle(self, hb: dict[str, Any]) -> None:
         state, run, tick = hb.get("state"), str(hb.get("run", "")), int(hb.get("tick", 0))
+        log.info("heartbeat %s run %s tick %d (at run %s tick %d)", state, run, tick, self.run_id, self.tick)
         if state == "started":
             if run != self.run_id:
                 self.reset(run)
-            elif self.tick == 0:
+            elif self.tick == 0 and time.monotonic() - self._republished > REPUBLISH_S:
                 self._publish(self.last_events)  # the bridge may have missed them
+                self._republished = time.monotonic()
         elif state == "running" and run == self.run_id and self.mode == "lockstep" and tick > self.tick:
             self._wait_controls(hb.get("control", {}))
             self.step(tick)
@@ -282,8 +288,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--endpoint", required=True, help="Zenoh endpoint to listen on, e.g. tcp/127.0.0.1:7447")
     ap.add_argument("--mode", choices=("lockstep", "free"), default="lockstep")
     ap.add_argument("--rate", type=float, default=10.0, help="steps per second in free mode")
+    ap.add_argument("--verbose", action="store_true", help="log every heartbeat on stderr")
     args = ap.parse_args(argv)
-    logging.basicConfig(level=logging.WARNING, format="sim_team: %(message)s")
+    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
+                        format="sim_team %(relativeCreated)d ms: %(message)s")
     team = SimTeam(load_mission(args.mission), args.endpoint, args.mode, args.rate)
 
     def _stop(_sig: int, _frame: Any) -> None:

@@ -41,6 +41,8 @@ class ShortlistConfig(Section):
     rollout_samples: int = Field(3, ge=1)
     min_frontier_cells: int = Field(6, ge=1)
     frontier_reach_m: float = Field(1.0, ge=0.0, description="goal may stand this far from a frontier with no traversable cell")
+    pocket_max_m2: float = Field(1.0, ge=0.0, description="enclosed unknown pockets up to this area (furniture insides) are not frontiers")
+    visited_m: float = Field(0.5, ge=0.0, description="a frontier this close to a goal a robot already reached is dropped")
     max_frontiers: int = Field(32, ge=1, description="frontier clusters kept per tick (largest first)")
     frontier_segment_m: float = Field(3.0, gt=0.0, description="long frontier clusters are split into tiles this wide")
     rollout_extend_m: float = Field(0.5, ge=0.0, description="rollout continues this far past f into unknown")
@@ -53,6 +55,8 @@ class ShortlistConfig(Section):
     sector_sigma_deg: float = Field(45.0, gt=0.0, description="angular bandwidth of the directional prior")
     bonus_radius_m: float = Field(3.0, gt=0.0, description="B: frontier within this distance of an UNCERTAIN target")
     bonus_min_angle_deg: float = Field(60.0, ge=0.0, description="B: bearing differs this much from observed sectors")
+    view_min_m: float = Field(0.8, ge=0.0, description="complementary viewpoints of UNCERTAIN targets: at least this far from the target")
+    view_max_m: float = Field(2.0, ge=0.0, description="complementary viewpoints: at most this far (0 = no viewpoints, frontiers only)")
 
 
 class JointConfig(Section):

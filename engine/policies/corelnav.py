@@ -18,7 +18,10 @@ next round), except in the last round, where everything runs.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
+
+import numpy as np
 
 from engine.events.base import Event
 from engine.events.types import (
@@ -33,11 +36,11 @@ from engine.policies.base import model_request
 from engine.policies.config import PolicyConfig
 from engine.policies.exploration import plan_exploration
 from engine.policies.field import field_texts
-from engine.policies.planning import astar, cells_to_waypoints, snap_to_traversable, traversable
-from engine.policies.targets import arrivals, assign_targets
+from engine.policies.planning import astar, path_waypoints, snap_to_traversable, traversable
+from engine.policies.targets import arrivals, assign_targets, reapproach
 from engine.policies.verification import verification_step
 from engine.reducers import reduce
-from engine.reducers.state import MissionState, RobotState
+from engine.reducers.state import UNKNOWN, MissionState, RobotState
 
 LAST_ROUND = 3  # engine.runtime.MAX_ROUNDS - 1
 EMBED_BATCH = 64
@@ -81,8 +84,8 @@ class CoRelNavPolicy:
             return em.out
         if em.emit(verification_step(em.state, self.config)) and not last:
             return em.out
-        self._targets(em)
-        self._explore(em)
+        released = self._targets(em)
+        self._explore(em, released)
         self._panoramas(em)
         return em.out
 
@@ -117,21 +120,37 @@ class CoRelNavPolicy:
         ]
         return em.emit(reqs)
 
-    def _targets(self, em: _Emitter) -> None:
+    def _targets(self, em: _Emitter) -> set[str]:
+        """Arrivals, Hungarian assignment, and commands to the approach poses.
+
+        A robot whose path to its approach pose fails gets the best approach pose it can
+        still reach (a new ``TargetAssigned``); when it can reach none, it is returned
+        as *released*: it explores this tick (the map grows) and tries again next tick,
+        so an unreachable verified target never parks a robot.
+        """
         em.emit(arrivals(em.state, self.config))
         em.emit(assign_targets(em.state, self.config))
-        # send robots with a (new) target to its approach pose
+        released: set[str] = set()
         for task in em.state.tasks:
             if task.status != "assigned" or task.robot is None or task.approach is None:
                 continue
             robot = em.state.robot(task.robot)
-            if robot.goal_purpose == f"target:{task.spec.id}" and robot.goal == task.approach:
-                if not self._stale(em.state, robot):
-                    continue
-            path = self._path(em.state, robot, task.approach)
-            if path is None:
+            purpose = f"target:{task.spec.id}"
+            if robot.goal_purpose == purpose and robot.goal == task.approach and not self._stale(em.state, robot):
                 continue
-            em.emit([CommandIssued(robot=robot.id, kind="waypoint", waypoint=task.approach, path=path, purpose=f"target:{task.spec.id}")])
+            approach = task.approach
+            path = self._path(em.state, robot, approach)
+            if path is None:
+                new = reapproach(em.state, self.config, task.spec.id, robot.id)
+                if new is not None:
+                    em.emit([new])
+                    approach = new.approach
+                    path = self._path(em.state, robot, approach)
+            if path is None:
+                released.add(robot.id)
+                continue
+            em.emit([CommandIssued(robot=robot.id, kind="waypoint", waypoint=approach, path=path, purpose=purpose)])
+        return released
 
     def _active(self, s: MissionState) -> list[RobotState]:
         n = self.config.planning.max_robots
@@ -141,9 +160,10 @@ class CoRelNavPolicy:
     def _stale(self, s: MissionState, robot: RobotState) -> bool:
         return s.tick - robot.goal_tick >= self.config.exploration.replan_every
 
-    def _explore(self, em: _Emitter) -> None:
+    def _explore(self, em: _Emitter, released: set[str] | None = None) -> None:
         s = em.state
-        busy = {t.robot for t in s.tasks if t.status == "assigned"}
+        free = released or set()
+        busy = {t.robot for t in s.tasks if t.status == "assigned" and t.robot not in free}
         explorers = [r for r in self._active(s) if r.id not in busy]
         unassigned_open = [t for t in s.tasks if t.status in ("open", "verified")]
         if not unassigned_open:
@@ -151,15 +171,7 @@ class CoRelNavPolicy:
             return
         if not explorers:
             return
-        reached = self.config.exploration.goal_reached_m
-        replan = any(
-            r.goal is None
-            or not r.goal_purpose.startswith("explore")
-            or self._stale(s, r)
-            or r.pose.distance(r.pose.model_copy(update={"x": r.goal.x, "y": r.goal.y})) <= reached
-            for r in explorers
-        )
-        if not replan:
+        if not any(self._needs_plan(s, r) for r in explorers):
             return
         plan = plan_exploration(s, self.config, [r.id for r in explorers])
         em.emit(
@@ -176,21 +188,54 @@ class CoRelNavPolicy:
         cmds: list[Event] = []
         for a in plan.assignments:
             path = plan.paths.get(a.robot, ())
-            cmds.append(CommandIssued(robot=a.robot, kind="waypoint", waypoint=a.frontier, path=tuple(path), purpose=f"explore:{a.task or ''}"))
+            purpose = plan.purposes.get(a.robot, f"explore:{a.task or ''}")
+            cmds.append(CommandIssued(robot=a.robot, kind="waypoint", waypoint=a.frontier, path=tuple(path), purpose=purpose))
         for r in explorers:
             if r.id not in assigned and r.goal_purpose != "stop":
                 cmds.append(CommandIssued(robot=r.id, kind="stop", purpose="no feasible frontier"))
         em.emit(cmds)
 
+    def _needs_plan(self, s: MissionState, r: RobotState) -> bool:
+        """Replan now: no exploration goal, stale (``replan_every``), reached, or resolved.
+
+        An exploration goal is resolved when no open unknown cell is left near it (the
+        frontier turned known); a viewpoint when its task is no longer open.
+        """
+        if r.goal is None or not r.goal_purpose.startswith(("explore", "view")) or self._stale(s, r):
+            return True
+        if math.hypot(r.pose.x - r.goal.x, r.pose.y - r.goal.y) <= self.config.exploration.goal_reached_m:
+            return True
+        if r.goal_purpose.startswith("view"):
+            task = r.goal_purpose.split(":", 1)[1]
+            return not any(t.spec.id == task and t.status == "open" for t in s.tasks)
+        occ = s.occupancy
+        if occ is None:
+            return True
+        rad = self.config.shortlist.frontier_reach_m + 2 * occ.resolution
+        k = int(math.ceil(rad / occ.resolution))
+        gr, gc = occ.to_cell(r.goal.x, r.goal.y)
+        win = occ.grid[max(0, gr - k) : gr + k + 1, max(0, gc - k) : gc + k + 1]
+        return not bool((win == UNKNOWN).any())
+
     def _panoramas(self, em: _Emitter) -> None:
+        """A panorama (a topology node) when a robot is ``node_spacing_m`` from every node,
+        or when it reached a complementary viewpoint (a new node is the new evidence)."""
         s = em.state
         spacing = self.config.planning.node_spacing_m
+        reached = self.config.exploration.goal_reached_m
         cmds: list[Event] = []
         for r in self._active(s):
             if r.last_panorama_tick >= 0 and s.tick - r.last_panorama_tick < 2:
                 continue
-            if all(n.pose.distance(r.pose) > spacing for n in s.topology.nodes):
-                cmds.append(CommandIssued(robot=r.id, kind="panorama", purpose="topology node"))
+            far = all(n.pose.distance(r.pose) > spacing for n in s.topology.nodes)
+            at_view = (
+                r.goal is not None
+                and r.goal_purpose.startswith("view")
+                and r.last_panorama_tick < r.goal_tick
+                and math.hypot(r.pose.x - r.goal.x, r.pose.y - r.goal.y) <= reached
+            )
+            if far or at_view:
+                cmds.append(CommandIssued(robot=r.id, kind="panorama", purpose="topology node" if far else "complementary view"))
         em.emit(cmds)
 
     # ------------------------------------------------------------------ helpers
@@ -207,5 +252,5 @@ class CoRelNavPolicy:
         if found is None:
             return None
         cells, _cost = found
-        return cells_to_waypoints(occ, cells)
+        return path_waypoints(occ, trav, np.asarray(cells, dtype=np.int64))
 

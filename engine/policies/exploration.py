@@ -47,6 +47,9 @@ class ExplorationPlan:
     q_value: float = 0.0
     kept_previous: bool = False
     shortlists: dict[str, list[dict[str, float | str | None]]] = field(default_factory=dict)
+    #: ``CommandIssued.purpose`` per robot: ``explore:<task>`` for a frontier,
+    #: ``view:<task>`` for a complementary viewpoint of an UNCERTAIN target
+    purposes: dict[str, str] = field(default_factory=dict)
 
 
 def planning_robots(state: MissionState, cfg: PolicyConfig, robots: Sequence[str]) -> list[str]:
@@ -78,7 +81,8 @@ def _plan(chosen: dict[str, Candidate], q: float, kept: bool, ctx: FrontierConte
         for r in rids
     )
     paths = {r: tuple((round(x, 4), round(y, 4)) for x, y in chosen[r].waypoints) for r in rids}
-    return ExplorationPlan(assignments, paths, round(float(q), 6), kept, shortlist_logs(ctx))
+    purposes = {r: f"{'view' if chosen[r].frontier.view else 'explore'}:{chosen[r].task or ''}" for r in rids}
+    return ExplorationPlan(assignments, paths, round(float(q), 6), kept, shortlist_logs(ctx), purposes)
 
 
 def _tuple_q(ctx: FrontierContext, cfg: PolicyConfig, chosen: dict[str, Candidate]) -> float:

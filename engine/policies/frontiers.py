@@ -49,10 +49,11 @@ from engine.policies.planning import (
     action_count,
     build_graph,
     fields_from,
+    flat_to_cells,
+    path_waypoints,
     snap_to_traversable,
     traversable,
     wrap_angle,
-    xy_to_waypoints,
 )
 from engine.reducers.state import (
     FREE,
@@ -69,13 +70,19 @@ NORMAL_WINDOW_M = 1.0
 
 @dataclass(frozen=True)
 class Frontier:
-    """A frontier segment: id (rank by size), representative cell and point, size, normal."""
+    """A frontier segment: id (rank by size), representative cell and point, size, normal.
+
+    ``view`` marks a complementary viewpoint of an UNCERTAIN hypothesis (``view_points``)
+    rather than a frontier: it enters the same shortlist and joint assignment (its
+    ``B`` is 1 by construction), its normal points at the target.
+    """
 
     id: int
     cell: Cell
     xy: tuple[float, float]
     size: int
     normal: tuple[float, float]
+    view: bool = False
 
 
 @dataclass(frozen=True, eq=False)
@@ -152,9 +159,9 @@ class FrontierContext:
 # --------------------------------------------------------------------------- frontiers
 
 
-def frontier_mask(grid: np.ndarray) -> np.ndarray:
-    """Known free cells 8-adjacent to an unknown cell."""
-    unknown = grid == UNKNOWN
+def frontier_mask(grid: np.ndarray, unknown: np.ndarray | None = None) -> np.ndarray:
+    """Known free cells 8-adjacent to an unknown cell (``unknown`` overrides ``grid == UNKNOWN``)."""
+    unknown = grid == UNKNOWN if unknown is None else unknown
     near = ndimage.binary_dilation(unknown, structure=np.ones((3, 3), dtype=bool))
     return (grid == FREE) & near
 
@@ -173,11 +180,41 @@ def _normal(grid: np.ndarray, cell: Cell, k: int) -> tuple[float, float]:
     return (dx / n, dy / n) if n > 1e-9 else (1.0, 0.0)
 
 
-def extract_frontiers(occ: OccupancyMap, trav: np.ndarray, cfg: ShortlistConfig) -> tuple[Frontier, ...]:
-    """Frontier segments, largest first (ties by representative cell), at most ``max_frontiers``."""
+def open_unknown(grid: np.ndarray, resolution: float, pocket_max_m2: float) -> np.ndarray:
+    """Unknown cells of ``grid`` minus enclosed pockets of at most ``pocket_max_m2``.
+
+    An unknown 4-connected component that does not touch the border of ``grid`` (the
+    known bounding box plus a margin, so the unexplored outside always touches it) and
+    is that small is the unseen inside of a piece of furniture (a wardrobe, the space
+    under a table the column scan saw through) rather than space to explore: standing
+    next to it reveals nothing, so it is not a frontier.
+    """
+    unknown = grid == UNKNOWN
+    if pocket_max_m2 <= 0.0 or not unknown.any():
+        return unknown
+    lab, n = ndimage.label(unknown)
+    if n == 0:
+        return unknown
+    sizes = np.bincount(lab.reshape(-1), minlength=n + 1).astype(np.float64) * resolution**2
+    pocket = sizes <= pocket_max_m2
+    pocket[0] = False
+    pocket[np.unique(np.concatenate([lab[0], lab[-1], lab[:, 0], lab[:, -1]]))] = False
+    return unknown & ~pocket[lab]
+
+
+def extract_frontiers(
+    occ: OccupancyMap, trav: np.ndarray, cfg: ShortlistConfig, visited: Sequence[tuple[float, float]] = ()
+) -> tuple[Frontier, ...]:
+    """Frontier segments, largest first (ties by representative cell), at most ``max_frontiers``.
+
+    Segments that border only enclosed unknown pockets (``open_unknown``) are not
+    frontiers; a segment whose representative lies within ``visited_m`` of a goal some
+    robot already reached (``visited``) is dropped: standing there did not resolve it.
+    """
     r0, r1, c0, c1 = occ.known_bounds(margin=2)
     grid = occ.grid[r0:r1, c0:c1]
-    labels, n = ndimage.label(frontier_mask(grid), structure=np.ones((3, 3), dtype=bool))
+    unknown = open_unknown(grid, occ.resolution, cfg.pocket_max_m2)
+    labels, n = ndimage.label(frontier_mask(grid, unknown), structure=np.ones((3, 3), dtype=bool))
     if n == 0:
         return ()
     rr, cc = np.nonzero(labels)
@@ -206,6 +243,9 @@ def extract_frontiers(occ: OccupancyMap, trav: np.ndarray, cfg: ShortlistConfig)
             # a frontier hugging furniture or a wall is still worth a look from nearby
             cell = snap_to_traversable(trav, (int(round(cy[s_idx])) + r0, int(round(cx[s_idx])) + c0), occ.resolution, cfg.frontier_reach_m)
         if cell is None:
+            continue
+        fx, fy = occ.to_xy(*cell)
+        if any(math.hypot(fx - vx, fy - vy) <= cfg.visited_m for vx, vy in visited):
             continue
         normal = _normal(occ.grid, cell, k)
         found.append((-int(size[s_idx]), cell[0], cell[1], Frontier(0, cell, occ.to_xy(*cell), int(size[s_idx]), normal)))
@@ -393,6 +433,86 @@ def view_bonus(state: MissionState, task: str, frontiers: Sequence[Frontier], cf
     return out
 
 
+def view_points(
+    state: MissionState, trav: np.ndarray, cfg: ShortlistConfig, visited: Sequence[tuple[float, float]], first_id: int
+) -> tuple[Frontier, ...]:
+    """Complementary viewpoints for the UNCERTAIN hypotheses of open tasks (Sec. III-E).
+
+    UNCERTAIN "preserves the hypothesis and triggers complementary re-observation": for
+    each such target, traversable cells at ``view_min_m..view_max_m`` from its centre,
+    one per 45-degree sector (closest to the middle of the band, then row, col), whose
+    bearing from the target differs by at least ``bonus_min_angle_deg`` from every
+    bearing it was already observed from (the nodes of ``D_h``), with a straight line of
+    sight to the target through non-occupied cells, and not within ``visited_m`` of a
+    goal a robot already reached. Ids continue after the frontiers'.
+    """
+    occ = state.occupancy
+    if occ is None or cfg.view_max_m <= 0.0:
+        return ()
+    open_tasks = {t.spec.id for t in state.tasks if t.status == "open"}
+    min_ang = math.radians(cfg.bonus_min_angle_deg)
+    blocked = occ.grid == OCCUPIED
+    out: list[Frontier] = []
+    seen_cells: set[Cell] = set()
+    for h in sorted(state.hypotheses, key=lambda h: h.key):
+        if h.status != "uncertain" or h.task not in open_tasks or h.target_id not in state.instances:
+            continue
+        tx, ty = instance_xy(state, h.target_id)
+        bearings = []
+        for node_id, _yaw in h.sectors:
+            if 0 <= node_id < len(state.topology.nodes):
+                p = state.topology.nodes[node_id].pose
+                bearings.append(math.atan2(p.y - ty, p.x - tx))
+        tr, tc = occ.to_cell(tx, ty)
+        k = int(math.ceil(cfg.view_max_m / occ.resolution))
+        ra, rb = max(0, tr - k), min(occ.shape[0], tr + k + 1)
+        ca, cb = max(0, tc - k), min(occ.shape[1], tc + k + 1)
+        rr, cc = np.nonzero(trav[ra:rb, ca:cb])
+        if rr.size == 0:
+            continue
+        rr, cc = rr + ra, cc + ca
+        xs = occ.origin_x + (cc + 0.5) * occ.resolution
+        ys = occ.origin_y + (rr + 0.5) * occ.resolution
+        d = np.hypot(xs - tx, ys - ty)
+        ok = (d >= cfg.view_min_m) & (d <= cfg.view_max_m)
+        if not ok.any():
+            continue
+        rr, cc, xs, ys, d = rr[ok], cc[ok], xs[ok], ys[ok], d[ok]
+        ang = np.arctan2(ys - ty, xs - tx)
+        sector = np.floor((ang + math.pi) / (math.pi / 4.0)).astype(np.int64) % 8
+        mid = 0.5 * (cfg.view_min_m + cfg.view_max_m)
+        order = np.lexsort((cc, rr, np.round(np.abs(d - mid), 9), sector))
+        done: set[int] = set()
+        for i in order.tolist():
+            sec = int(sector[i])
+            if sec in done:
+                continue
+            b = float(ang[i])
+            if any(abs(wrap_angle(b - s)) < min_ang for s in bearings):
+                done.add(sec)
+                continue
+            x, y = float(xs[i]), float(ys[i])
+            if any(math.hypot(x - vx, y - vy) <= cfg.visited_m for vx, vy in visited):
+                continue
+            # line of sight: no occupied cell until 0.6 m before the target centre
+            n = max(2, int(math.ceil(float(d[i]) / (occ.resolution * 0.5))))
+            t = np.linspace(0.0, 1.0, n)
+            px, py = x + (tx - x) * t, y + (ty - y) * t
+            far = np.hypot(px - tx, py - ty) > 0.6
+            prow = np.floor((py[far] - occ.origin_y) / occ.resolution).astype(np.int64)
+            pcol = np.floor((px[far] - occ.origin_x) / occ.resolution).astype(np.int64)
+            if blocked[prow, pcol].any():
+                continue
+            done.add(sec)
+            cell = (int(rr[i]), int(cc[i]))
+            if cell in seen_cells:
+                continue
+            seen_cells.add(cell)
+            nx, ny = (tx - x) / float(d[i]), (ty - y) / float(d[i])
+            out.append(Frontier(first_id + len(out), cell, occ.to_xy(*cell), 0, (nx, ny), view=True))
+    return tuple(out)
+
+
 # --------------------------------------------------------------------------- shortlist
 
 
@@ -408,7 +528,9 @@ def build_context(state: MissionState, cfg: PolicyConfig, robots: Sequence[str])
     sc = cfg.shortlist
     trav = traversable(occ, cfg.planning.clearance_m)
     graph = build_graph(trav, occ.resolution)
-    frontiers = extract_frontiers(occ, trav, sc)
+    visited = sorted({p for r in state.robots for p in r.reached})
+    frontiers = extract_frontiers(occ, trav, sc, visited)
+    frontiers = frontiers + view_points(state, trav, sc, visited, len(frontiers))
     vis = vis_grid(occ, sc.vis_factor)
     ctx = FrontierContext(occ, trav, graph, frontiers, vis, sc.eta)
     if graph is None or not frontiers:
@@ -457,7 +579,7 @@ def build_context(state: MissionState, cfg: PolicyConfig, robots: Sequence[str])
         G = vis.count(unk) + sc.eta * vis.count(end)
         team = np.uint8(0xFF ^ (1 << (robot.index % 8)))
         R = float(np.mean((occ.seen_by.reshape(-1)[full] & team) != 0)) if full.size else 0.0
-        wps = xy_to_waypoints(path_xy(occ, full))
+        wps = path_waypoints(occ, trav, flat_to_cells(full, occ.shape[1]))
         A = action_count([(robot.pose.x, robot.pose.y), *wps], robot.pose.yaw)
         best_t: str | None = None
         best_e, best_d, best_o, best_b = 0.0, 0.0, 0.0, 0.0

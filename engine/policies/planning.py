@@ -357,3 +357,86 @@ def action_count(points: Sequence[tuple[float, float]], start_pose_yaw: float, s
         n += int(math.ceil(length / step_m - 1e-9))
         yaw = head
     return n
+
+
+def _segments_clear(trav: np.ndarray, a: np.ndarray, bs: np.ndarray) -> np.ndarray:
+    """For cell ``a`` (2,) and cells ``bs`` (J, 2): is the straight segment a->b inside ``trav``?
+
+    The segment is sampled every quarter cell; a sample's cell (nearest centre) must be
+    traversable. Exact enough on a grid whose traversable set already keeps the
+    clearance margin.
+    """
+    if bs.shape[0] == 0:
+        return np.zeros(0, dtype=bool)
+    d = bs - a[None, :]
+    m = int(np.ceil(np.abs(d).max() * 4.0)) + 1
+    t = np.linspace(0.0, 1.0, max(m, 2))
+    pts = a[None, None, :] + d[:, None, :] * t[None, :, None]
+    rc = np.rint(pts).astype(np.int64)
+    h, w = trav.shape
+    inb = (rc[..., 0] >= 0) & (rc[..., 0] < h) & (rc[..., 1] >= 0) & (rc[..., 1] < w)
+    ok = np.zeros(rc.shape[:2], dtype=bool)
+    ok[inb] = trav[rc[..., 0][inb], rc[..., 1][inb]]
+    return np.asarray(ok.all(axis=1))
+
+
+def smooth_path(trav: np.ndarray, cells: np.ndarray, resolution: float, max_seg_m: float = 1.0) -> np.ndarray:
+    """Greedy string pulling of a grid path: indices into ``cells`` (K, 2) of the kept corners.
+
+    From each kept point, the farthest later path point that is in straight line of
+    sight over ``trav`` (see ``_segments_clear``) is kept next. The first point (the
+    robot, possibly snapped) is always kept and so is the last. Segments are not capped
+    here (see ``path_waypoints``). Deterministic; cost ~ O(K * window).
+    """
+    k = cells.shape[0]
+    if k <= 2:
+        return np.arange(k)
+    pts = cells.astype(np.float64)
+    keep = [0]
+    i = 0
+    window = max(4, int(math.ceil(4.0 * max_seg_m / resolution)))
+    while i < k - 1:
+        hi = min(k - 1, i + window)
+        js = np.arange(i + 1, hi + 1)
+        ok = _segments_clear(trav, pts[i], pts[js])
+        ok[0] = True  # adjacent path cells are always connected
+        j = int(js[np.flatnonzero(ok)[-1]])
+        keep.append(j)
+        i = j
+    return np.asarray(keep, dtype=np.int64)
+
+
+def path_waypoints(
+    occ: OccupancyMap, trav: np.ndarray, cells: np.ndarray, max_seg_m: float = 1.0
+) -> tuple[tuple[float, float], ...]:
+    """Map-frame waypoints for a grid path ``cells`` (K, 2 rows/cols), first cell excluded.
+
+    The path is string-pulled (``smooth_path``) so that the robot drives straight lines
+    between corners instead of a staircase of 0.5 m waypoints (with 30-degree turns and a
+    15-degree heading tolerance, every bend of a staircase costs turns); segments longer
+    than ``max_seg_m`` get evenly spaced intermediate points, which keeps a robot that
+    heads up to 15 degrees off the line close to it. The last point is the goal cell.
+    """
+    cells = np.asarray(cells, dtype=np.int64).reshape(-1, 2)
+    if cells.shape[0] == 0:
+        return ()
+    if cells.shape[0] == 1:
+        return (occ.to_xy(int(cells[0, 0]), int(cells[0, 1])),)
+    keep = smooth_path(trav, cells, occ.resolution, max_seg_m)
+    out: list[tuple[float, float]] = []
+    for a, b in zip(keep[:-1], keep[1:], strict=True):
+        ra, ca = (float(v) for v in cells[a])
+        rb, cb = (float(v) for v in cells[b])
+        length = math.hypot(rb - ra, cb - ca) * occ.resolution
+        n = max(1, int(math.ceil(length / max_seg_m - 1e-9)))
+        for s in range(1, n + 1):
+            r = ra + (rb - ra) * s / n
+            c = ca + (cb - ca) * s / n
+            out.append((occ.origin_x + (c + 0.5) * occ.resolution, occ.origin_y + (r + 0.5) * occ.resolution))
+    return tuple(out)
+
+
+def flat_to_cells(flat: np.ndarray, width: int) -> np.ndarray:
+    """(K, 2) rows/cols of full-grid flat indices."""
+    flat = np.asarray(flat, dtype=np.int64)
+    return np.stack([flat // width, flat % width], axis=1) if flat.size else np.zeros((0, 2), dtype=np.int64)

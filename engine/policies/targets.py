@@ -170,6 +170,30 @@ def assign_targets(state: MissionState, cfg: PolicyConfig) -> list[TargetAssigne
     return out
 
 
+def reapproach(state: MissionState, cfg: PolicyConfig, task_id: str, robot_id: str) -> TargetAssigned | None:
+    """A new approach pose for an assigned target whose current one the robot cannot reach.
+
+    The reachable pose of ``A_j`` with the least path cost from the robot (same cost as
+    ``cost_matrix``), as a ``TargetAssigned`` to the same robot; ``None`` when none is
+    reachable or it is the current one.
+    """
+    occ = state.occupancy
+    task = state.task(task_id)
+    if occ is None or task.instance is None or task.instance not in state.instances:
+        return None
+    robot = state.robot(robot_id)
+    trav = traversable(occ, cfg.planning.clearance_m)
+    a = approach_set(state, int(task.instance), trav, cfg.target)
+    if not a.cells:
+        return None
+    dist, _pred = distance_field(trav, occ.to_cell(robot.pose.x, robot.pose.y), occ.resolution)
+    d = np.array([dist[c] for c in a.cells])
+    k = int(np.argmin(d))
+    if not np.isfinite(d[k]) or a.poses[k] == task.approach:
+        return None
+    return TargetAssigned(tick=state.tick, task=task_id, robot=robot_id, instance=int(task.instance), approach=a.poses[k], cost=round(float(d[k]), 4))
+
+
 def arrivals(state: MissionState, cfg: PolicyConfig) -> list[TaskClosed]:
     """``TaskClosed`` for assigned tasks whose robot is within ``arrive_m`` of the approach."""
     out = []

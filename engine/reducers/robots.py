@@ -16,6 +16,8 @@ from engine.reducers.occupancy import fold_frames
 from engine.reducers.state import MissionState
 
 TRAIL_STEP_M = 0.25
+#: an exploration goal counts as reached (``RobotState.reached``) this close to the robot
+REACHED_M = 0.5
 
 
 def on_frame(state: MissionState, e: FrameObserved) -> MissionState:
@@ -23,7 +25,12 @@ def on_frame(state: MissionState, e: FrameObserved) -> MissionState:
     trail = robot.trail
     if not trail or (trail[-1][0] - e.pose.x) ** 2 + (trail[-1][1] - e.pose.y) ** 2 >= TRAIL_STEP_M**2:
         trail = (*trail, (e.pose.x, e.pose.y))
-    robot = replace(robot, pose=e.pose, camera=e.camera, last_obs_tick=e.tick, trail=trail)
+    reached = robot.reached
+    g = robot.goal
+    if g is not None and robot.goal_purpose.startswith(("explore", "view")) and (g.x - e.pose.x) ** 2 + (g.y - e.pose.y) ** 2 <= REACHED_M**2:
+        if (g.x, g.y) not in reached:
+            reached = (*reached, (g.x, g.y))
+    robot = replace(robot, pose=e.pose, camera=e.camera, last_obs_tick=e.tick, trail=trail, reached=reached)
     occ = state.occupancy
     if occ is not None:
         occ = fold_frames(occ, [(e.depth, e.camera, e.pose)], robot.index)

@@ -218,6 +218,9 @@ class RobotState:
     collisions: int = 0
     trail: tuple[tuple[float, float], ...] = ()
     last_panorama_tick: int = -1
+    #: exploration goals this robot stood at (within ``REACHED_M``), in order; a frontier
+    #: that is still one after that cannot be resolved by going there again
+    reached: tuple[tuple[float, float], ...] = ()
 
 
 @dataclass(frozen=True)

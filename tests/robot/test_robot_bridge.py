@@ -59,10 +59,12 @@ class Team:
     """The simulated team process; always killed at the end."""
 
     def __init__(self, mission_file: Path, port: int, mode: str = "lockstep"):
+        self.err_path = mission_file.with_suffix(".stderr")
+        self.err = open(self.err_path, "w")  # noqa: SIM115 - closed in kill()
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "adapters.robot.sim_team", "--mission", str(mission_file),
-             "--endpoint", f"tcp/127.0.0.1:{port}", "--mode", mode, "--rate", "20"],
-            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+             "--endpoint", f"tcp/127.0.0.1:{port}", "--mode", mode, "--rate", "20", "--verbose"],
+            cwd=ROOT, stdout=subprocess.PIPE, stderr=self.err, text=True,
         )
         ready = threading.Event()
         first: list[str] = []
@@ -75,7 +77,7 @@ class Team:
         threading.Thread(target=read, daemon=True).start()
         if not ready.wait(30) or first != ["READY"]:
             self.kill()
-            raise RuntimeError(f"sim team did not start: {first} {self.proc.stderr.read() if self.proc.stderr else ''}")
+            raise RuntimeError(f"sim team did not start: {first} {self.err_path.read_text()[-2000:]}")
 
     def kill(self) -> None:
         if self.proc.poll() is None:
@@ -85,6 +87,7 @@ class Team:
             except subprocess.TimeoutExpired:
                 self.proc.kill()
                 self.proc.wait(5)
+        self.err.close()
 
 
 @pytest.fixture(scope="module")
@@ -111,6 +114,7 @@ def test_live_mission_through_the_bridge_completes_and_replays(team: tuple[Missi
     assert res.exit_code == 0, res.output
     info = json.loads(res.output.strip().splitlines()[-1])
     assert info["reason"] in ("tasks_closed", "budget")
+    print("live outcome:", info["reason"], info["ticks"], info["outcome"]["tasks"])
     events, report = read_log(out)
     assert not report.truncated
     assert isinstance(events[0], MissionStarted) and isinstance(events[-1], MissionEnded)

@@ -1,0 +1,91 @@
+"""A bag written with rosbags from a simulated run is ingested into an engine log that
+``corelnav inspect`` and ``corelnav replay --check`` accept."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from adapters.robot.bag import write_bag
+from adapters.robot.ingest import BagError, bag_ticks, ingest
+from adapters.sim.episodes import generate_episode
+from corelnav.providers import build_gateway
+from engine.events.log import read_log
+from engine.events.types import (
+    ActionExecuted,
+    CommandIssued,
+    FrameObserved,
+    MissionStarted,
+    PanoramaCaptured,
+)
+from engine.mission import Mission, save_mission
+from engine.policies.presets import make_policy
+
+pytest.importorskip("rosbags")
+
+
+def _mission() -> Mission:
+    m = generate_episode("objnav2", 1, 0)
+    return m.model_copy(update={"models": m.models.model_copy(update={"embedder": "hash"}), "budget_ticks": 60})
+
+
+@pytest.mark.parametrize("storage", ["mcap", "sqlite3"])
+def test_bag_from_a_sim_run_is_ingested_inspected_and_replayed(tmp_path: Path, storage: str) -> None:
+    from corelnav.cli import main
+    from corelnav.robot_commands import ingest as ingest_cmd
+
+    mission = _mission()
+    bag = tmp_path / "run_bag"
+    sim = write_bag(mission, bag, make_policy("corelnav"), build_gateway(mission.models), ticks=40, storage=storage)  # type: ignore[arg-type]
+    mfile = tmp_path / "mission.json"
+    save_mission(mission, mfile)
+    out = tmp_path / "ingested.mcap"
+    res = CliRunner().invoke(ingest_cmd, [str(bag), "--mission", str(mfile), "--out", str(out), "--json"], catch_exceptions=False)
+    assert res.exit_code == 0, res.output
+    events, report = read_log(out)
+    assert not report.truncated and isinstance(events[0], MissionStarted)
+    frames = [e for e in events if isinstance(e, FrameObserved)]
+    # one synchronized frame per robot and tick, exactly as many ticks as the simulated run
+    assert len(frames) == 2 * (sim.ticks + 1)
+    assert {e.source for e in frames} == {"robot:r0", "robot:r1"}
+    assert frames[0].stamp_ns is not None and frames[0].stamp_ns > 10**18  # the bag's clock
+    assert [e for e in events if isinstance(e, PanoramaCaptured)]
+    moved = sum(e.distance for e in events if isinstance(e, ActionExecuted))
+    assert moved > 1.0
+    assert [e for e in events if isinstance(e, CommandIssued)], "open loop: the policy still decides"
+
+    info = CliRunner().invoke(main, ["inspect", str(out), "--json"], catch_exceptions=False)
+    assert info.exit_code == 0, info.output
+    summary = json.loads(info.output)
+    assert summary["events"] == len(events) and summary["truncated"] is False
+    check = CliRunner().invoke(main, ["replay", str(out), "--check", "--json"], catch_exceptions=False)
+    assert check.exit_code == 0, check.output
+    assert json.loads(check.output)["divergence"] is None
+
+
+def test_bag_observations_match_the_simulator(tmp_path: Path) -> None:
+    from adapters.sim.adapter import SimAdapter
+
+    mission = _mission()
+    bag = tmp_path / "b"
+    write_bag(mission, bag, make_policy("corelnav"), build_gateway(mission.models), ticks=3)
+    first = next(iter(bag_ticks(bag, mission)))
+    sim = SimAdapter().start(mission)
+    for a, b in zip(sim, first, strict=True):
+        assert isinstance(a, FrameObserved) and isinstance(b, FrameObserved)
+        assert np.array_equal(a.depth, b.depth) and np.array_equal(a.instances, b.instances) and a.categories == b.categories
+
+
+def test_a_bag_without_the_missions_topics_is_refused(tmp_path: Path) -> None:
+    mission = _mission()
+    bag = tmp_path / "b"
+    write_bag(mission, bag, make_policy("corelnav"), build_gateway(mission.models), ticks=2)
+    other = mission.model_copy(update={"bridge": {"robots": [{"id": "r0", "namespace": "x"}, {"id": "r1", "namespace": "y"}]}})
+    with pytest.raises(BagError, match="no topic"):
+        ingest(bag, other, tmp_path / "o.mcap")
+    with pytest.raises(BagError, match="not found"):
+        ingest(tmp_path / "missing", mission, tmp_path / "o.mcap")
