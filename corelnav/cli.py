@@ -491,5 +491,16 @@ def report(db: str | None, suite: str | None, methods: str | None, json_path: st
     click.echo(report_tables(db=db, suite=suite, methods=names, json_path=json_path, md_path=md_path))
 
 
+def _register_optional_commands() -> None:
+    """Commands whose modules live beside the CLI (robot bridge, visualization)."""
+    from corelnav.robot_commands import ingest, live
+
+    main.add_command(live)
+    main.add_command(ingest)
+
+
+_register_optional_commands()
+
+
 if __name__ == "__main__":  # pragma: no cover
     main()

@@ -20,6 +20,7 @@ import json
 import signal
 from pathlib import Path
 from types import FrameType
+from typing import Any
 
 import click
 
@@ -37,14 +38,16 @@ class _BadInput(click.ClickException):
         click.echo(f"corelnav: error: {self.message}", err=True)
 
 
-def _sigterm_as_interrupt() -> None:
+def _sigterm_as_interrupt() -> Any:
+    """Make SIGTERM stop the mission like Ctrl-C; returns the previous handler (None off the main thread)."""
+
     def handler(_sig: int, _frame: FrameType | None) -> None:
         raise KeyboardInterrupt
 
     try:
-        signal.signal(signal.SIGTERM, handler)
+        return signal.signal(signal.SIGTERM, handler)
     except ValueError:  # not the main thread (e.g. an embedding test runner)
-        pass
+        return None
 
 
 @click.command()
@@ -72,7 +75,7 @@ def live(mission_path: str, out: str | None, preset: str, sets: tuple[str, ...],
     except _USER_ERRORS as e:
         raise _BadInput(str(e).splitlines()[0]) from None
     out_path = out or str(Path("runs") / f"{mission.name}-{preset}-live.mcap")
-    _sigterm_as_interrupt()
+    previous = _sigterm_as_interrupt()
     try:
         result = run_mission(mission, adapter, policy, build_gateway(mission.models), out=out_path, ticks=ticks,
                              models_info=models_info(mission.models))
@@ -81,6 +84,9 @@ def live(mission_path: str, out: str | None, preset: str, sets: tuple[str, ...],
     except KeyboardInterrupt:
         click.echo(f"interrupted; robots stopped; log: {out_path}", err=True)
         raise SystemExit(130) from None
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
     if as_json:
         click.echo(json.dumps({"log": out_path, "digest": result.digest, "ticks": result.ticks, "reason": result.reason,
                                "outcome": result.outcome, "rejected_goals": len(adapter.rejected)}, sort_keys=True, default=str))

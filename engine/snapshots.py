@@ -112,6 +112,20 @@ def _name(events: Sequence[Event], n: int, key: str) -> str:
     return f"{events[n - 1].tick:06d}-{n}-{key}.pkl"
 
 
+def _existing(cache_dir: Path, n: int) -> set[int]:
+    """Prefix lengths <= n of snapshots already in the cache (e.g. earlier fork points)."""
+    out: set[int] = set()
+    try:
+        names = [p.name for p in cache_dir.glob("*.pkl")]
+    except OSError:
+        return out
+    for name in names:
+        parts = name.split("-")
+        if len(parts) == 3 and parts[1].isdigit() and 0 < int(parts[1]) <= n:
+            out.add(int(parts[1]))
+    return out
+
+
 def _freeze(value: Any) -> Any:
     """Mark every array of a loaded state read-only again (reducers rely on it)."""
     if isinstance(value, np.ndarray):
@@ -181,21 +195,29 @@ def rebuild(events: Sequence[Event], n: int, cache_dir: str | Path | None = None
             state = reduce(state, e)
         return Rebuilt(state, n, next_seq, 0, n)
     cdir = Path(cache_dir)
-    points = _checkpoints(events, n, max(1, every))
+    points = sorted(set(_checkpoints(events, n, max(1, every))) | _existing(cdir, n))
     keys = _digests(events, points)
     start, state = 0, MissionState()
     for p in reversed(points):
-        loaded = _load(cdir / _name(events, p, keys[p]), keys[p], p)
+        path = cdir / _name(events, p, keys[p])
+        if not path.exists():
+            continue
+        loaded = _load(path, keys[p], p)
         if loaded is not None:
             start, state = p, loaded
             break
+        try:
+            path.unlink(missing_ok=True)  # unreadable or not what its name says: useless as a cache
+        except OSError:
+            pass
     todo = [p for p in points if p > start]
     for i in range(start, n):
         state = reduce(state, events[i])
         if todo and i + 1 == todo[0]:
             todo.pop(0)
-            if write:
-                _save(cdir, _name(events, i + 1, keys[i + 1]), keys[i + 1], i + 1, state)
+            name = _name(events, i + 1, keys[i + 1])
+            if write and not (cdir / name).exists():
+                _save(cdir, name, keys[i + 1], i + 1, state)
     return Rebuilt(state, n, next_seq, start, n - start)
 
 

@@ -99,7 +99,11 @@ class VerifyConfig(Section):
     enabled: bool = True
     cross_node: bool = True
     share_evidence: bool = True
-    theta_s: float = 0.25
+    theta_s: float = Field(
+        0.1,
+        description="s_n threshold; 0.1 (not 0.25) because the hash embedder's cos(c_tar, node text) is "
+        "1/sqrt(#words) ~ 0.2 for a node listing 10+ categories (MiniLM's s_n are 0.26-0.55, z does the work)",
+    )
     theta_z: float = 0.5
     eps: float = 1e-3
     max_attempts: int = Field(3, ge=1)

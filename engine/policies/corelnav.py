@@ -201,10 +201,12 @@ class CoRelNavPolicy:
         An exploration goal is resolved when no open unknown cell is left near it (the
         frontier turned known); a viewpoint when its task is no longer open.
         """
-        if r.goal is None or not r.goal_purpose.startswith(("explore", "view")) or self._stale(s, r):
+        if r.goal is None or not r.goal_purpose.startswith(("explore", "view", "cover")) or self._stale(s, r):
             return True
         if math.hypot(r.pose.x - r.goal.x, r.pose.y - r.goal.y) <= self.config.exploration.goal_reached_m:
             return True
+        if r.goal_purpose.startswith("cover"):
+            return False
         if r.goal_purpose.startswith("view"):
             task = r.goal_purpose.split(":", 1)[1]
             return not any(t.spec.id == task and t.status == "open" for t in s.tasks)

@@ -48,7 +48,8 @@ class ExplorationPlan:
     kept_previous: bool = False
     shortlists: dict[str, list[dict[str, float | str | None]]] = field(default_factory=dict)
     #: ``CommandIssued.purpose`` per robot: ``explore:<task>`` for a frontier,
-    #: ``view:<task>`` for a complementary viewpoint of an UNCERTAIN target
+    #: ``view:<task>`` for a complementary viewpoint of an UNCERTAIN target, ``cover:<task>``
+    #: for a new panorama place once nothing else is left
     purposes: dict[str, str] = field(default_factory=dict)
 
 
@@ -81,7 +82,8 @@ def _plan(chosen: dict[str, Candidate], q: float, kept: bool, ctx: FrontierConte
         for r in rids
     )
     paths = {r: tuple((round(x, 4), round(y, 4)) for x, y in chosen[r].waypoints) for r in rids}
-    purposes = {r: f"{'view' if chosen[r].frontier.view else 'explore'}:{chosen[r].task or ''}" for r in rids}
+    label = {"frontier": "explore", "view": "view", "cover": "cover"}
+    purposes = {r: f"{label[chosen[r].frontier.kind]}:{chosen[r].task or ''}" for r in rids}
     return ExplorationPlan(assignments, paths, round(float(q), 6), kept, shortlist_logs(ctx), purposes)
 
 

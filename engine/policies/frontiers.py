@@ -72,9 +72,11 @@ NORMAL_WINDOW_M = 1.0
 class Frontier:
     """A frontier segment: id (rank by size), representative cell and point, size, normal.
 
-    ``view`` marks a complementary viewpoint of an UNCERTAIN hypothesis (``view_points``)
-    rather than a frontier: it enters the same shortlist and joint assignment (its
-    ``B`` is 1 by construction), its normal points at the target.
+    ``kind`` is ``"frontier"``, ``"view"`` (a complementary viewpoint of an UNCERTAIN
+    hypothesis, ``view_points``; its ``B`` is 1 by construction, its normal points at
+    the target) or ``"cover"`` (a place far from every topology node, ``cover_points``,
+    offered only when there is neither a frontier nor a viewpoint). All enter the same
+    shortlist and joint assignment.
     """
 
     id: int
@@ -82,7 +84,7 @@ class Frontier:
     xy: tuple[float, float]
     size: int
     normal: tuple[float, float]
-    view: bool = False
+    kind: str = "frontier"
 
 
 @dataclass(frozen=True, eq=False)
@@ -509,8 +511,38 @@ def view_points(
                 continue
             seen_cells.add(cell)
             nx, ny = (tx - x) / float(d[i]), (ty - y) / float(d[i])
-            out.append(Frontier(first_id + len(out), cell, occ.to_xy(*cell), 0, (nx, ny), view=True))
+            out.append(Frontier(first_id + len(out), cell, occ.to_xy(*cell), 0, (nx, ny), kind="view"))
     return tuple(out)
+
+
+def cover_points(
+    state: MissionState, trav: np.ndarray, spacing_m: float, visited: Sequence[tuple[float, float]], limit: int
+) -> tuple[Frontier, ...]:
+    """Places to take new panoramas once no frontier and no viewpoint is left.
+
+    Traversable cells on a lattice ``spacing_m / 2`` apart that lie more than
+    ``spacing_m`` from every topology node and more than ``spacing_m / 2`` from every
+    goal already reached: a panorama there adds a node (new ``I_n``, new proposals,
+    objects hidden behind furniture from the old viewpoints). Row-major order, at most
+    ``limit``. An open task with nothing of this left leaves the robot idle.
+    """
+    occ = state.occupancy
+    if occ is None:
+        return ()
+    step = max(1, int(round(spacing_m / 2.0 / occ.resolution)))
+    rr, cc = np.nonzero(trav[::step, ::step])
+    if rr.size == 0:
+        return ()
+    rr, cc = rr * step, cc * step
+    xs = occ.origin_x + (cc + 0.5) * occ.resolution
+    ys = occ.origin_y + (rr + 0.5) * occ.resolution
+    ok = np.ones(rr.size, dtype=bool)
+    for n in state.topology.nodes:
+        ok &= np.hypot(xs - n.pose.x, ys - n.pose.y) > spacing_m
+    for vx, vy in visited:
+        ok &= np.hypot(xs - vx, ys - vy) > spacing_m / 2.0
+    idx = np.flatnonzero(ok)[:limit]
+    return tuple(Frontier(k, (int(rr[i]), int(cc[i])), occ.to_xy(int(rr[i]), int(cc[i])), 0, (1.0, 0.0), kind="cover") for k, i in enumerate(idx))
 
 
 # --------------------------------------------------------------------------- shortlist
@@ -531,6 +563,8 @@ def build_context(state: MissionState, cfg: PolicyConfig, robots: Sequence[str])
     visited = sorted({p for r in state.robots for p in r.reached})
     frontiers = extract_frontiers(occ, trav, sc, visited)
     frontiers = frontiers + view_points(state, trav, sc, visited, len(frontiers))
+    if not frontiers:
+        frontiers = cover_points(state, trav, cfg.planning.node_spacing_m, visited, sc.max_frontiers)
     vis = vis_grid(occ, sc.vis_factor)
     ctx = FrontierContext(occ, trav, graph, frontiers, vis, sc.eta)
     if graph is None or not frontiers:

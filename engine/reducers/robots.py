@@ -27,7 +27,7 @@ def on_frame(state: MissionState, e: FrameObserved) -> MissionState:
         trail = (*trail, (e.pose.x, e.pose.y))
     reached = robot.reached
     g = robot.goal
-    if g is not None and robot.goal_purpose.startswith(("explore", "view")) and (g.x - e.pose.x) ** 2 + (g.y - e.pose.y) ** 2 <= REACHED_M**2:
+    if g is not None and robot.goal_purpose.startswith(("explore", "view", "cover")) and (g.x - e.pose.x) ** 2 + (g.y - e.pose.y) ** 2 <= REACHED_M**2:
         if (g.x, g.y) not in reached:
             reached = (*reached, (g.x, g.y))
     robot = replace(robot, pose=e.pose, camera=e.camera, last_obs_tick=e.tick, trail=trail, reached=reached)

@@ -189,3 +189,31 @@ def test_a_robot_that_never_speaks_is_faulted(team: tuple[Mission, Team]) -> Non
     assert [(e.robot, e.status) for e in faults] == [("r1", "faulted")]
     assert {e.robot for e in first if isinstance(e, FrameObserved)} == {"r0"}
     assert {e.robot for e in later if isinstance(e, FrameObserved)} == {"r0"}
+
+
+def test_free_running_team_through_run_mission(tmp_path: Path) -> None:
+    """A team on its own clock (like real robots): ticks are cut by fresh frames, not lockstep."""
+    from corelnav.providers import build_gateway
+    from engine.policies.presets import make_policy
+    from engine.runtime import run_mission
+
+    port = free_port()
+    mission = robot_mission(port, tick_period_s=1.0)
+    path = tmp_path / "mission.json"
+    save_mission(mission, path)
+    t = Team(path, port, mode="free")
+    try:
+        out = tmp_path / "free.mcap"
+        result = run_mission(mission, RobotAdapter(mission), make_policy("corelnav"), build_gateway(mission.models),
+                             out=out, ticks=15)
+    finally:
+        t.kill()
+    events, _ = read_log(out)
+    frames = [e for e in events if isinstance(e, FrameObserved)]
+    assert result.reason in ("budget", "tasks_closed") and {e.robot for e in frames} == {"r0", "r1"}
+    for r in ("r0", "r1"):
+        stamps = [e.stamp_ns or 0 for e in frames if e.robot == r]
+        assert stamps == sorted(set(stamps)), "each tick brings a newer frame"
+    start = events[0]
+    assert isinstance(start, MissionStarted)
+    assert replay(events, policy_from_log(start.preset, start.policy)).divergence is None
