@@ -25,8 +25,14 @@ $(MCAP_CHECK): tools/mcap-check/package.json
 	  (cd tools/mcap-check && npm ci --silent --no-audit --no-fund) && touch $(MCAP_CHECK); \
 	else echo "npm not found: the @mcap/core interop test will be skipped"; fi
 
+FOXGLOVE_SCHEMAS := tools/foxglove-schemas/node_modules/.installed
+$(FOXGLOVE_SCHEMAS): tools/foxglove-schemas/package.json tools/foxglove-schemas/package-lock.json
+	@if command -v npm >/dev/null 2>&1; then \
+	  (cd tools/foxglove-schemas && npm ci --silent --no-audit --no-fund) && touch $(FOXGLOVE_SCHEMAS); \
+	else echo "npm not found: the Foxglove schema tests will be skipped"; fi
+
 ## test: lint, type-check and the whole test suite
-test: $(STAMP) $(MCAP_CHECK)
+test: $(STAMP) $(MCAP_CHECK) $(FOXGLOVE_SCHEMAS)
 	$(BIN)/ruff check engine adapters corelnav tests benchmarks
 	$(BIN)/mypy engine adapters corelnav
 	$(BIN)/python -m pytest -q -p no:cacheprovider tests; rc=$$?; \

@@ -105,7 +105,7 @@ def main() -> None:
         assert isinstance(start, MissionStarted)
         k = last_tick(events)
         n = prefix_end(events, k)
-        cache = work / (log.name + ".snap") if args.log is None else snapshot_dir(log)
+        cache = work / snapshot_dir(log).name  # never the user's own LOG.snap: it is emptied first
         shutil.rmtree(cache, ignore_errors=True)
         scratch, scratch_s = timed(lambda: rebuild(events, n))
         cold, cold_s = timed(lambda: rebuild(events, n, cache))

@@ -342,6 +342,7 @@ def whatif(log: str, from_tick: int, preset: str | None, sets: tuple[str, ...], 
     from engine.diff import first_difference, outcome_of
     from engine.events.types import ModelResponded
     from engine.policies.config import apply_overrides
+    from engine.snapshots import snapshot_dir
     from engine.whatif import ForkError
     from engine.whatif import whatif as run_whatif
 
@@ -357,7 +358,8 @@ def whatif(log: str, from_tick: int, preset: str | None, sets: tuple[str, ...], 
     recorded = [e for e in events if isinstance(e, ModelResponded)]
     gateway = build_gateway(mission.models, mode="whatif", recorded=recorded)
     try:
-        result = run_whatif(events, from_tick, policy, make_adapter, gateway, out, parent_path=log, models_info=models_info(mission.models))
+        result = run_whatif(events, from_tick, policy, make_adapter, gateway, out, parent_path=log,
+                            models_info=models_info(mission.models), snapshots=snapshot_dir(log))
     except ForkError as e:
         raise BadInput(f"{log}: {e}") from None
     fork_events, _ = read_log(out)
@@ -492,11 +494,16 @@ def report(db: str | None, suite: str | None, methods: str | None, json_path: st
 
 
 def _register_optional_commands() -> None:
-    """Commands whose modules live beside the CLI (robot bridge, visualization)."""
+    """Commands whose modules live beside the CLI (robot bridge, visualization)."""  # noqa: D401
     from corelnav.robot_commands import ingest, live
 
     main.add_command(live)
     main.add_command(ingest)
+    from corelnav.viz.commands import export, figure, view
+
+    main.add_command(view)
+    main.add_command(export)
+    main.add_command(figure)
 
 
 _register_optional_commands()

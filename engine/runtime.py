@@ -70,6 +70,19 @@ class Recorder:
         self.count += 1
         return e
 
+    def adopt(self, events: Sequence[Event], state: MissionState) -> None:
+        """Record events whose fold is already known (a snapshot): log and digest them."""
+        for event in events:
+            e = event.model_copy(update={"seq": self.seq})
+            self.seq += 1
+            if self.writer is not None:
+                self.writer.append(e)
+            e.digest_into(self.digest)
+            if not isinstance(e, FrameObserved | PanoramaCaptured):
+                self.light.append(e)
+            self.count += 1
+        self.state = state
+
     def flush(self) -> None:
         if self.writer is not None:
             self.writer.flush()

@@ -33,6 +33,7 @@ from engine.gateway import Gateway
 from engine.mission import Mission, mission_from_dict
 from engine.policies.base import Policy
 from engine.runtime import Recorder, RunResult, open_writer, run_loop
+from engine.snapshots import rebuild_at
 
 FORK_METADATA = "corelnav.fork"
 
@@ -67,7 +68,9 @@ def whatif(
     out: str | Path | None,
     parent_path: str = "",
     models_info: dict[str, Any] | None = None,
+    snapshots: str | Path | None = None,
 ) -> RunResult:
+    """Fork ``events`` at ``from_tick`` with ``policy``; ``snapshots`` is a state cache dir."""
     if not events or not isinstance(events[0], MissionStarted):
         raise ForkError("the parent log does not start with MissionStarted")
     start: MissionStarted = events[0]
@@ -95,6 +98,7 @@ def whatif(
 
     def prologue() -> None:
         rec.record(new_start)
+        rebuilt = rebuild_at(events, from_tick, snapshots)
         observed = [e for e in prefix[1:] if e.source == adapter.name or e.source.startswith(adapter.name)]
         produced = list(adapter.start(mission))
         commands: dict[int, list[CommandIssued]] = {}
@@ -104,8 +108,9 @@ def whatif(
         for t in range(1, from_tick + 1):
             produced.extend(adapter.execute(commands.get(t - 1, []), t))
         _check_reproduced(observed, produced)
-        for e in prefix[1:]:
-            rec.record(e)
+        # The MissionStarted reducer reads the mission and seed only, not the policy, so
+        # the parent's folded prefix is the fork's state at from_tick.
+        rec.adopt(prefix[1:], rebuilt.state)
 
     return run_loop(rec, mission, adapter, policy, gateway, out, from_tick, None, prologue)
 

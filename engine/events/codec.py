@@ -157,8 +157,25 @@ Array = Annotated[
 
 
 def _digest_update(h: Any, value: Any) -> None:
-    """Feed decoded content into a hash: arrays by dtype/shape/bytes, the rest canonically."""
-    if isinstance(value, np.ndarray):
+    """Feed decoded content into a hash: arrays by dtype/shape/bytes, the rest canonically.
+
+    Scalars take a fast path with exactly the bytes ``canonical_json`` would give them.
+    """
+    if value is None:
+        h.update(b"null")
+    elif value is True:
+        h.update(b"true")
+    elif value is False:
+        h.update(b"false")
+    elif type(value) is int:
+        h.update(str(value).encode())
+    elif type(value) is float:
+        if not math.isfinite(value):
+            raise ValueError(f"non-finite float {value!r} cannot be stored canonically")
+        h.update(repr(0.0 if value == 0.0 else value).encode())
+    elif type(value) is str:
+        h.update(json.dumps(value).encode())
+    elif isinstance(value, np.ndarray):
         h.update(b"A")
         h.update(value.dtype.str.lstrip("<>|=").encode())
         h.update(repr(tuple(value.shape)).encode())

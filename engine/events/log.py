@@ -182,8 +182,9 @@ def _indexed(path: Path, report: LogReport) -> list[Event]:
             raise McapError("no summary")
         for name, md in _metadata(reader):
             report.metadata[name] = md
-        for _schema, _channel, message in reader.iter_messages(log_time_order=True):
-            events.append(decode_event(message.data))
+        for _schema, channel, message in reader.iter_messages(log_time_order=True):
+            if channel.topic.startswith(TOPIC_PREFIX):  # other channels (e.g. a Foxglove export) are not events
+                events.append(decode_event(message.data))
     return events
 
 
@@ -209,12 +210,12 @@ def _recover(path: Path, report: LogReport) -> list[Event]:
                     for sub in breakup_chunk(record, validate_crc=True):
                         if isinstance(sub, Channel):
                             channels[sub.id] = sub
-                        elif isinstance(sub, Message):
+                        elif isinstance(sub, Message) and _is_event(channels, sub):
                             pending.append(decode_event(sub.data))
                     events.extend(pending)
                 elif isinstance(record, Channel):
                     channels[record.id] = record
-                elif isinstance(record, Message):
+                elif isinstance(record, Message) and _is_event(channels, record):
                     events.append(decode_event(record.data))
                 elif isinstance(record, Schema):
                     pass
@@ -226,6 +227,11 @@ def _recover(path: Path, report: LogReport) -> list[Event]:
             report.error = f"{type(e).__name__}: {e}".splitlines()[0][:200]
     report.bytes_discarded = max(0, report.bytes_total - good_offset)
     return events
+
+
+def _is_event(channels: dict[int, Channel], msg: Message) -> bool:
+    ch = channels.get(msg.channel_id)
+    return ch is None or ch.topic.startswith(TOPIC_PREFIX)
 
 
 def read_log(path: str | Path) -> tuple[list[Event], LogReport]:

@@ -130,6 +130,9 @@ class TargetConfig(Section):
 
 class PlanningConfig(Section):
     clearance_m: float = Field(0.3, ge=0.0, description="robot radius 0.18 m plus margin for 30-degree turns and 0.25 m steps")
+    clearance_min_m: float = Field(
+        0.22, ge=0.0, description="fallback clearance when nothing is reachable with clearance_m (radius 0.18 m + 0.04 m)"
+    )
     node_spacing_m: float = Field(2.0, gt=0.0, description="panorama when this far from every node")
     max_robots: int = Field(0, ge=0, description="0 = all robots; 1 = single-agent")
     share_map: bool = True

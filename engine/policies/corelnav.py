@@ -40,9 +40,13 @@ from engine.policies.planning import astar, path_waypoints, snap_to_traversable,
 from engine.policies.targets import arrivals, assign_targets, reapproach
 from engine.policies.verification import verification_step
 from engine.reducers import reduce
-from engine.reducers.state import UNKNOWN, MissionState, RobotState
+from engine.reducers.state import OCCUPIED, UNKNOWN, MissionState, RobotState
 
 LAST_ROUND = 3  # engine.runtime.MAX_ROUNDS - 1
+#: backing off after a collision: distance, how long at most, obstacle window
+ESCAPE_M = 0.3
+ESCAPE_TICKS = 6
+ESCAPE_WINDOW_M = 0.45
 EMBED_BATCH = 64
 
 
@@ -86,6 +90,7 @@ class CoRelNavPolicy:
             return em.out
         released = self._targets(em)
         self._explore(em, released)
+        self._escape(em)
         self._panoramas(em)
         return em.out
 
@@ -135,6 +140,8 @@ class CoRelNavPolicy:
             if task.status != "assigned" or task.robot is None or task.approach is None:
                 continue
             robot = em.state.robot(task.robot)
+            if self._escaping(em.state, robot):
+                continue
             purpose = f"target:{task.spec.id}"
             if robot.goal_purpose == purpose and robot.goal == task.approach and not self._stale(em.state, robot):
                 continue
@@ -164,7 +171,7 @@ class CoRelNavPolicy:
         s = em.state
         free = released or set()
         busy = {t.robot for t in s.tasks if t.status == "assigned" and t.robot not in free}
-        explorers = [r for r in self._active(s) if r.id not in busy]
+        explorers = [r for r in self._active(s) if r.id not in busy and not self._escaping(s, r)]
         unassigned_open = [t for t in s.tasks if t.status in ("open", "verified")]
         if not unassigned_open:
             em.emit([CommandIssued(robot=r.id, kind="stop", purpose="idle") for r in explorers if r.goal_purpose != "stop"])
@@ -219,6 +226,47 @@ class CoRelNavPolicy:
         win = occ.grid[max(0, gr - k) : gr + k + 1, max(0, gc - k) : gc + k + 1]
         return not bool((win == UNKNOWN).any())
 
+    def _escaping(self, s: MissionState, r: RobotState) -> bool:
+        """Backing off an obstacle: an ``escape`` goal, not reached, issued ``ESCAPE_TICKS`` ago at most."""
+        if r.goal is None or r.goal_purpose != "escape" or s.tick - r.goal_tick > ESCAPE_TICKS:
+            return False
+        return math.hypot(r.pose.x - r.goal.x, r.pose.y - r.goal.y) > 0.2
+
+    def _escape(self, em: _Emitter) -> None:
+        """A robot whose last primitive collided backs off the obstacle first.
+
+        The simulator's follower (and a real robot's stack, which the heading tolerance
+        mimics) keeps pushing forward while the heading error is small, so a robot that
+        grazed a door jamb or a furniture corner would push forever. The escape goal is
+        ``ESCAPE_M`` from the robot, away from the occupied cells within ``ESCAPE_WINDOW_M``
+        (their mean direction); after it is reached, or ``ESCAPE_TICKS`` later, the robot
+        replans from where it stands.
+        """
+        s = em.state
+        occ = s.occupancy
+        if occ is None:
+            return
+        cmds: list[Event] = []
+        for r in self._active(s):
+            if r.bumps < 1 or self._escaping(s, r):
+                continue
+            k = int(math.ceil(ESCAPE_WINDOW_M / occ.resolution))
+            gr, gc = occ.to_cell(r.pose.x, r.pose.y)
+            ra, ca = max(0, gr - k), max(0, gc - k)
+            rr, cc = np.nonzero(occ.grid[ra : gr + k + 1, ca : gc + k + 1] == OCCUPIED)
+            if rr.size:
+                ox = occ.origin_x + (cc + ca + 0.5) * occ.resolution - r.pose.x
+                oy = occ.origin_y + (rr + ra + 0.5) * occ.resolution - r.pose.y
+                dx, dy = -float(ox.mean()), -float(oy.mean())
+            else:
+                dx, dy = -math.cos(r.pose.yaw), -math.sin(r.pose.yaw)
+            n = math.hypot(dx, dy)
+            if n < 1e-9:
+                dx, dy, n = -math.cos(r.pose.yaw), -math.sin(r.pose.yaw), 1.0
+            wp = Waypoint(x=round(r.pose.x + ESCAPE_M * dx / n, 4), y=round(r.pose.y + ESCAPE_M * dy / n, 4))
+            cmds.append(CommandIssued(robot=r.id, kind="waypoint", waypoint=wp, path=((wp.x, wp.y),), purpose="escape"))
+        em.emit(cmds)
+
     def _panoramas(self, em: _Emitter) -> None:
         """A panorama (a topology node) when a robot is ``node_spacing_m`` from every node,
         or when it reached a complementary viewpoint (a new node is the new evidence)."""
@@ -242,17 +290,21 @@ class CoRelNavPolicy:
 
     # ------------------------------------------------------------------ helpers
     def _path(self, s: MissionState, robot: RobotState, goal: Waypoint) -> tuple[tuple[float, float], ...] | None:
+        """Waypoints to ``goal``: A* with ``clearance_m``, else with ``clearance_min_m``."""
         occ = s.occupancy
         if occ is None:
             return None
-        trav = traversable(occ, self.config.planning.clearance_m)
-        start = snap_to_traversable(trav, occ.to_cell(robot.pose.x, robot.pose.y), occ.resolution)
-        end = snap_to_traversable(trav, occ.to_cell(goal.x, goal.y), occ.resolution)
-        if start is None or end is None:
-            return None
-        found = astar(trav, start, end, occ.resolution)
-        if found is None:
-            return None
-        cells, _cost = found
-        return path_waypoints(occ, trav, np.asarray(cells, dtype=np.int64))
+        pc = self.config.planning
+        for clearance in (pc.clearance_m, pc.clearance_min_m) if pc.clearance_min_m < pc.clearance_m else (pc.clearance_m,):
+            trav = traversable(occ, clearance)
+            start = snap_to_traversable(trav, occ.to_cell(robot.pose.x, robot.pose.y), occ.resolution)
+            end = snap_to_traversable(trav, occ.to_cell(goal.x, goal.y), occ.resolution)
+            if start is None or end is None:
+                continue
+            found = astar(trav, start, end, occ.resolution)
+            if found is None:
+                continue
+            cells, _cost = found
+            return path_waypoints(occ, trav, np.asarray(cells, dtype=np.int64))
+        return None
 

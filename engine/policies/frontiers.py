@@ -36,7 +36,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy import ndimage
@@ -552,26 +552,63 @@ def _robot_source(trav: np.ndarray, occ: OccupancyMap, robot: RobotState) -> Cel
     return snap_to_traversable(trav, occ.to_cell(robot.pose.x, robot.pose.y), occ.resolution)
 
 
+def _reachable(graph: Graph, dist: np.ndarray, goals: Sequence[Frontier]) -> tuple[Frontier, ...]:
+    """The goals some robot can reach (finite distance in one of the ``dist`` rows)."""
+    out = []
+    for f in goals:
+        n = graph.node(f.cell)
+        if n >= 0 and bool(np.isfinite(dist[:, n]).any()):
+            out.append(f)
+    return tuple(out)
+
+
 def build_context(state: MissionState, cfg: PolicyConfig, robots: Sequence[str]) -> FrontierContext | None:
-    """Frontiers, rollouts and all scored candidates for ``robots`` (``None`` without a map)."""
+    """Frontiers, rollouts and all scored candidates for ``robots`` (``None`` without a map).
+
+    Goals, in this order of fallback: reachable frontiers and complementary viewpoints
+    (``view_points``); else reachable cover points (``cover_points``); each first on the
+    map traversable with ``planning.clearance_m``, then, if that leaves nothing, with
+    ``planning.clearance_min_m`` (a room behind a narrow gap between furniture).
+    Frontier ids are renumbered ``0..n-1`` over the goals kept.
+    """
     occ = state.occupancy
     if occ is None:
         return None
     sc = cfg.shortlist
-    trav = traversable(occ, cfg.planning.clearance_m)
-    graph = build_graph(trav, occ.resolution)
-    visited = sorted({p for r in state.robots for p in r.reached})
-    frontiers = extract_frontiers(occ, trav, sc, visited)
-    frontiers = frontiers + view_points(state, trav, sc, visited, len(frontiers))
-    if not frontiers:
-        frontiers = cover_points(state, trav, cfg.planning.node_spacing_m, visited, sc.max_frontiers)
-    vis = vis_grid(occ, sc.vis_factor)
-    ctx = FrontierContext(occ, trav, graph, frontiers, vis, sc.eta)
-    if graph is None or not frontiers:
-        return ctx
     rstates = [state.robot(r) for r in robots]
-    sources = {r.id: s for r in rstates if (s := _robot_source(trav, occ, r)) is not None}
-    ctx.sources.update(sources)
+    visited = sorted({p for r in state.robots for p in r.reached})
+    vis = vis_grid(occ, sc.vis_factor)
+    tiers = [cfg.planning.clearance_m]
+    if cfg.planning.clearance_min_m < cfg.planning.clearance_m:
+        tiers.append(cfg.planning.clearance_min_m)
+    ctx: FrontierContext | None = None
+    ctx_dist: tuple[np.ndarray, np.ndarray] | None = None
+    for clearance in tiers:
+        trav = traversable(occ, clearance)
+        graph = build_graph(trav, occ.resolution)
+        ctx = FrontierContext(occ, trav, graph, (), vis, sc.eta)
+        if graph is None:
+            continue
+        sources = {r.id: s for r in rstates if (s := _robot_source(trav, occ, r)) is not None}
+        ordered = [r for r in rstates if r.id in sources]
+        if not ordered:
+            continue
+        dist, pred = fields_from(graph, [sources[r.id] for r in ordered])
+        found = extract_frontiers(occ, trav, sc, visited)
+        found = _reachable(graph, dist, found + view_points(state, trav, sc, visited, len(found)))
+        if not found:
+            found = _reachable(graph, dist, cover_points(state, trav, cfg.planning.node_spacing_m, visited, 4 * sc.max_frontiers))
+            found = found[: sc.max_frontiers]
+        if found:
+            ctx = FrontierContext(occ, trav, graph, tuple(replace(f, id=k) for k, f in enumerate(found)), vis, sc.eta)
+            ctx.sources.update(sources)
+            ctx_dist = (dist, pred)
+            break
+    if ctx is None or not ctx.frontiers or ctx.graph is None or ctx_dist is None:
+        return ctx
+    graph, trav, frontiers, sources = ctx.graph, ctx.trav, ctx.frontiers, ctx.sources
+    dist, pred = ctx_dist
+    ordered = [r for r in rstates if r.id in sources]
     tasks = list(state.open_tasks)
     comp = {t.spec.id: compatibility(state, t, cfg.field) for t in tasks}
     fxy = np.array([f.xy for f in frontiers])
@@ -579,10 +616,6 @@ def build_context(state: MissionState, cfg: PolicyConfig, robots: Sequence[str])
     bonus = {t.spec.id: view_bonus(state, t.spec.id, frontiers, sc) for t in tasks}
     terminals = [terminal_pose(occ, f, sc.rollout_extend_m) for f in frontiers]
     goal_nodes = np.array([graph.node(f.cell) for f in frontiers])
-    ordered = [r for r in rstates if r.id in sources]
-    if not ordered:
-        return ctx
-    dist, pred = fields_from(graph, [sources[r.id] for r in ordered])
     pending: list[tuple[RobotState, Frontier, np.ndarray, float, list[int]]] = []
     pose_list: list[tuple[float, float, float]] = list(terminals)
     pose_index: dict[tuple[int, int, int], int] = {}

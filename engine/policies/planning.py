@@ -407,7 +407,7 @@ def smooth_path(trav: np.ndarray, cells: np.ndarray, resolution: float, max_seg_
 
 
 def path_waypoints(
-    occ: OccupancyMap, trav: np.ndarray, cells: np.ndarray, max_seg_m: float = 1.0
+    occ: OccupancyMap, trav: np.ndarray, cells: np.ndarray, max_seg_m: float = 0.5
 ) -> tuple[tuple[float, float], ...]:
     """Map-frame waypoints for a grid path ``cells`` (K, 2 rows/cols), first cell excluded.
 
@@ -415,7 +415,8 @@ def path_waypoints(
     between corners instead of a staircase of 0.5 m waypoints (with 30-degree turns and a
     15-degree heading tolerance, every bend of a staircase costs turns); segments longer
     than ``max_seg_m`` get evenly spaced intermediate points, which keeps a robot that
-    heads up to 15 degrees off the line close to it. The last point is the goal cell.
+    heads up to 15 degrees off the line close to it (lateral error <~ 0.13 m at 0.5 m
+    spacing, inside the clearance margin). The last point is the goal cell.
     """
     cells = np.asarray(cells, dtype=np.int64).reshape(-1, 2)
     if cells.shape[0] == 0:

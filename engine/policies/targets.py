@@ -31,7 +31,7 @@ from engine.events.types import TargetAssigned, TaskClosed, Waypoint
 from engine.policies.config import PolicyConfig, TargetConfig
 from engine.policies.planning import distance_field, traversable
 from engine.policies.relations import Box, on
-from engine.reducers.state import InstanceRecord, MissionState, OccupancyMap
+from engine.reducers.state import InstanceRecord, MissionState, OccupancyMap, RobotState, TaskState
 
 CARRIER_MIN_Z = 0.2
 UNREACHABLE = 1e9
@@ -131,7 +131,25 @@ def cost_matrix(
     best: dict[tuple[int, int], Waypoint] = {}
     if occ is None or not tasks or not robots:
         return [t.spec.id for t in tasks], [r.id for r in robots], cost, best
-    trav = traversable(occ, cfg.planning.clearance_m)
+    for clearance in (cfg.planning.clearance_m, cfg.planning.clearance_min_m):
+        _fill(state, cfg, traversable(occ, clearance), tasks, robots, cost, best)
+        if np.isfinite(cost).any():
+            break
+    return [t.spec.id for t in tasks], [r.id for r in robots], cost, best
+
+
+def _fill(
+    state: MissionState,
+    cfg: PolicyConfig,
+    trav: np.ndarray,
+    tasks: list[TaskState],
+    robots: list[RobotState],
+    cost: np.ndarray,
+    best: dict[tuple[int, int], Waypoint],
+) -> None:
+    """``C_ij`` and the best approach per pair on one traversability grid (in place)."""
+    occ = state.occupancy
+    assert occ is not None
     sets = [approach_set(state, int(t.instance), trav, cfg.target) for t in tasks if t.instance is not None]
     for i, r in enumerate(robots):
         dist, _pred = distance_field(trav, occ.to_cell(r.pose.x, r.pose.y), occ.resolution)
@@ -143,7 +161,6 @@ def cost_matrix(
             if np.isfinite(d[k]):
                 cost[i, j] = float(d[k])
                 best[(i, j)] = a.poses[k]
-    return [t.spec.id for t in tasks], [r.id for r in robots], cost, best
 
 
 def hungarian(cost: np.ndarray) -> list[tuple[int, int]]:
@@ -182,14 +199,19 @@ def reapproach(state: MissionState, cfg: PolicyConfig, task_id: str, robot_id: s
     if occ is None or task.instance is None or task.instance not in state.instances:
         return None
     robot = state.robot(robot_id)
-    trav = traversable(occ, cfg.planning.clearance_m)
-    a = approach_set(state, int(task.instance), trav, cfg.target)
-    if not a.cells:
+    for clearance in (cfg.planning.clearance_m, cfg.planning.clearance_min_m):
+        trav = traversable(occ, clearance)
+        a = approach_set(state, int(task.instance), trav, cfg.target)
+        if not a.cells:
+            continue
+        dist, _pred = distance_field(trav, occ.to_cell(robot.pose.x, robot.pose.y), occ.resolution)
+        d = np.array([dist[c] for c in a.cells])
+        k = int(np.argmin(d))
+        if np.isfinite(d[k]):
+            break
+    else:
         return None
-    dist, _pred = distance_field(trav, occ.to_cell(robot.pose.x, robot.pose.y), occ.resolution)
-    d = np.array([dist[c] for c in a.cells])
-    k = int(np.argmin(d))
-    if not np.isfinite(d[k]) or a.poses[k] == task.approach:
+    if a.poses[k] == task.approach:
         return None
     return TargetAssigned(tick=state.tick, task=task_id, robot=robot_id, instance=int(task.instance), approach=a.poses[k], cost=round(float(d[k]), 4))
 

@@ -41,7 +41,12 @@ def on_frame(state: MissionState, e: FrameObserved) -> MissionState:
 def on_action(state: MissionState, e: ActionExecuted) -> MissionState:
     robot = state.robot(e.robot)
     return state.with_robot(
-        replace(robot, distance=robot.distance + e.distance, collisions=robot.collisions + int(e.collided))
+        replace(
+            robot,
+            distance=robot.distance + e.distance,
+            collisions=robot.collisions + int(e.collided),
+            bumps=robot.bumps + 1 if e.collided else 0,
+        )
     )
 
 

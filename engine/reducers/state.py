@@ -221,6 +221,8 @@ class RobotState:
     #: exploration goals this robot stood at (within ``REACHED_M``), in order; a frontier
     #: that is still one after that cannot be resolved by going there again
     reached: tuple[tuple[float, float], ...] = ()
+    #: consecutive primitives that collided (0 after any action that did not)
+    bumps: int = 0
 
 
 @dataclass(frozen=True)

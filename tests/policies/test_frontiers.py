@@ -116,4 +116,7 @@ def test_unreachable_frontiers_are_infeasible() -> None:
     occ = OccupancyMap(0.0, 0.0, RES, frozen_array(g), frozen_array(np.zeros(g.shape, np.uint8)))
     r0 = RobotState(id="r0", index=0, pose=Pose(x=0.5, y=1.5))
     ctx = build_context(state_with(occ, (r0,)), PolicyConfig(), ["r0"])
-    assert ctx is not None and ctx.frontiers and ctx.feasible["r0"] == ()
+    # the frontier is not offered; the fallback is new panorama places on the robot's side
+    assert ctx is not None and all(f.kind == "cover" for f in ctx.frontiers)
+    assert all(c.frontier.xy[0] < 20 * RES for c in ctx.feasible["r0"])
+

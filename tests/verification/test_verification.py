@@ -284,7 +284,9 @@ def test_embedding_baseline_picks_highest_similarity_without_verifier() -> None:
 
 def test_no_candidates_below_thresholds() -> None:
     state = distractor_scene()
-    assert verification_step(state, PolicyConfig(), {"t0": {0: 0.2, 1: 0.1}}) == []  # s <= theta_s
+    assert verification_step(state, PolicyConfig(), {"t0": {0: 0.1, 1: 0.05}}) == []  # s <= theta_s (0.1)
+    strict = PolicyConfig(verify=VerifyConfig(theta_s=0.25))
+    assert verification_step(state, strict, {"t0": {0: 0.2, 1: 0.1}}) == []
     assert verification_step(state, PolicyConfig(), {"t0": {0: 0.8}}) == []  # a single node has z = 0
 
 
