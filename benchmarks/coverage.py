@@ -16,9 +16,9 @@ from adapters.sim.episodes import generate_episode
 from corelnav.providers import build_gateway
 from engine.events.types import TaskSpec
 from engine.policies.presets import make_policy, prepare_mission
-from engine.vocabulary import CATEGORIES
 from engine.reducers.state import FREE, MissionState
 from engine.runtime import run_mission
+from engine.vocabulary import CATEGORIES
 
 PRESETS = ("corelnav", "greedy", "cost-utility", "no-joint", "single-agent")
 EVERY = 25
