@@ -122,9 +122,11 @@ class VerifyConfig(Section):
 class TargetConfig(Section):
     """Final robot–target assignment (approach poses, Hungarian)."""
 
-    approach_min_m: float = Field(0.45, ge=0.0)
-    approach_max_m: float = Field(0.9, gt=0.0)
-    arrive_m: float = Field(0.35, gt=0.0)
+    approach_min_m: float = Field(0.3, ge=0.0, description="approach band from the observed footprint (m)")
+    approach_max_m: float = Field(
+        0.6, gt=0.0, description="0.6 + arrive_m 0.25 stays inside the 1.0 m success distance with margin for the point cache"
+    )
+    arrive_m: float = Field(0.25, gt=0.0, description="> the follower's 0.2 m reach radius, so an arrived robot closes")
     samples: int = Field(24, ge=4)
 
 

@@ -40,14 +40,29 @@ from engine.policies.planning import astar, path_waypoints, snap_to_traversable,
 from engine.policies.targets import arrivals, assign_targets, reapproach
 from engine.policies.verification import verification_step
 from engine.reducers import reduce
-from engine.reducers.state import OCCUPIED, UNKNOWN, MissionState, RobotState
+from engine.reducers.state import OCCUPIED, UNKNOWN, MissionState, OccupancyMap, RobotState
 
 LAST_ROUND = 3  # engine.runtime.MAX_ROUNDS - 1
 #: backing off after a collision: distance, how long at most, obstacle window
 ESCAPE_M = 0.3
 ESCAPE_TICKS = 6
-ESCAPE_WINDOW_M = 0.45
+ESCAPE_WINDOW_M = 0.6
 EMBED_BATCH = 64
+
+
+def _free_run(occ: OccupancyMap, blocked: np.ndarray, x: float, y: float, yaw: float) -> float:
+    """Metres from (x, y) along ``yaw`` before a 0.36 m wide corridor meets an occupied cell."""
+    c, sn = math.cos(yaw), math.sin(yaw)
+    step = occ.resolution / 2.0
+    n = int(math.ceil(ESCAPE_WINDOW_M / step))
+    for i in range(1, n + 1):
+        d = i * step
+        for off in (-0.18, 0.0, 0.18):
+            px, py = x + d * c - off * sn, y + d * sn + off * c
+            rr, cc = occ.to_cell(px, py)
+            if not occ.inside(rr, cc) or blocked[rr, cc]:
+                return d - step
+    return ESCAPE_WINDOW_M
 
 
 class _Emitter:
@@ -237,33 +252,35 @@ class CoRelNavPolicy:
 
         The simulator's follower (and a real robot's stack, which the heading tolerance
         mimics) keeps pushing forward while the heading error is small, so a robot that
-        grazed a door jamb or a furniture corner would push forever. The escape goal is
-        ``ESCAPE_M`` from the robot, away from the occupied cells within ``ESCAPE_WINDOW_M``
-        (their mean direction); after it is reached, or ``ESCAPE_TICKS`` later, the robot
-        replans from where it stands.
+        grazed a door jamb or a furniture corner would push forever. Of the twelve
+        headings the robot can turn to exactly (its yaw plus multiples of 30 degrees), the
+        one with the longest run free of occupied cells (a 0.36 m wide corridor, capped at
+        ``ESCAPE_WINDOW_M``; ties: fewer turns) gets an escape goal ``ESCAPE_M`` ahead;
+        colliding again while escaping picks anew without the current heading. After it
+        is reached, or ``ESCAPE_TICKS`` later, the robot replans from where it stands.
         """
         s = em.state
         occ = s.occupancy
         if occ is None:
             return
         cmds: list[Event] = []
+        blocked = occ.grid == OCCUPIED
         for r in self._active(s):
-            if r.bumps < 1 or self._escaping(s, r):
+            if r.bumps < 1 or (self._escaping(s, r) and r.bumps < 2):
                 continue
-            k = int(math.ceil(ESCAPE_WINDOW_M / occ.resolution))
-            gr, gc = occ.to_cell(r.pose.x, r.pose.y)
-            ra, ca = max(0, gr - k), max(0, gc - k)
-            rr, cc = np.nonzero(occ.grid[ra : gr + k + 1, ca : gc + k + 1] == OCCUPIED)
-            if rr.size:
-                ox = occ.origin_x + (cc + ca + 0.5) * occ.resolution - r.pose.x
-                oy = occ.origin_y + (rr + ra + 0.5) * occ.resolution - r.pose.y
-                dx, dy = -float(ox.mean()), -float(oy.mean())
-            else:
-                dx, dy = -math.cos(r.pose.yaw), -math.sin(r.pose.yaw)
-            n = math.hypot(dx, dy)
-            if n < 1e-9:
-                dx, dy, n = -math.cos(r.pose.yaw), -math.sin(r.pose.yaw), 1.0
-            wp = Waypoint(x=round(r.pose.x + ESCAPE_M * dx / n, 4), y=round(r.pose.y + ESCAPE_M * dy / n, 4))
+            best: tuple[float, int, float] | None = None
+            for k in range(12):
+                turn = (k + 1) // 2 * (1 if k % 2 else -1)  # 0, +1, -1, +2, -2, ... (30-degree turns)
+                yaw = r.pose.yaw + math.radians(30.0 * turn)
+                if r.bumps >= 2 and turn == 0:
+                    continue  # the heading that keeps colliding
+                free = _free_run(occ, blocked, r.pose.x, r.pose.y, yaw)
+                key = (-round(min(free, ESCAPE_WINDOW_M), 3), abs(turn), yaw)
+                if best is None or key < (best[0], best[1], best[2]):
+                    best = key
+            assert best is not None
+            yaw = best[2]
+            wp = Waypoint(x=round(r.pose.x + ESCAPE_M * math.cos(yaw), 4), y=round(r.pose.y + ESCAPE_M * math.sin(yaw), 4))
             cmds.append(CommandIssued(robot=r.id, kind="waypoint", waypoint=wp, path=((wp.x, wp.y),), purpose="escape"))
         em.emit(cmds)
 

@@ -16,6 +16,11 @@ already holding a target. An unreachable target gets no robot this time; the tas
 stays ``verified`` and the team keeps exploring, so the next call tries again on the
 grown map. A task closes (``arrivals``) when its robot is within ``arrive_m`` of the
 approach pose.
+
+Defaults: the band is ``0.3..0.6`` m and ``arrive_m`` 0.25 m, so that a robot that
+arrives is within ~0.85 m of the target's footprint (the simulator's success test is
+1.0 m from the true footprint with a line of sight); poses with a line of sight to
+the target centre (no occupied cell outside the footprints) are preferred.
 """
 
 from __future__ import annotations
@@ -31,9 +36,18 @@ from engine.events.types import TargetAssigned, TaskClosed, Waypoint
 from engine.policies.config import PolicyConfig, TargetConfig
 from engine.policies.planning import distance_field, traversable
 from engine.policies.relations import Box, on
-from engine.reducers.state import InstanceRecord, MissionState, OccupancyMap, RobotState, TaskState
+from engine.reducers.state import (
+    OCCUPIED,
+    InstanceRecord,
+    MissionState,
+    OccupancyMap,
+    RobotState,
+    TaskState,
+)
 
 CARRIER_MIN_Z = 0.2
+#: with a carrier, approach poses stay within approach_max_m + this of the target itself
+CARRIER_SLACK_M = 0.15
 UNREACHABLE = 1e9
 
 
@@ -93,12 +107,29 @@ def approach_set(state: MissionState, target_id: int, trav: np.ndarray, cfg: Tar
     foot[fr - r0, fc - c0] = True
     dist = ndimage.distance_transform_edt(~foot) * occ.resolution
     band = trav[r0:r1, c0:c1] & ~foot & (dist >= cfg.approach_min_m) & (dist <= cfg.approach_max_m)
+    if carrier is not None:
+        # the pose must also be near the target itself (the success test is the target's)
+        own = np.zeros_like(foot)
+        tr, tc = footprint_cells(occ, insts[:1])
+        own[tr - r0, tc - c0] = True
+        near_own = band & (ndimage.distance_transform_edt(~own) * occ.resolution <= cfg.approach_max_m + CARRIER_SLACK_M)
+        band = near_own if near_own.any() else band
     rr, cc = np.nonzero(band)
     if rr.size == 0:
         return Approach((), ())
     tx, ty = state.instances[target_id].center[:2]
     xs = occ.origin_x + (cc + c0 + 0.5) * occ.resolution
     ys = occ.origin_y + (rr + r0 + 0.5) * occ.resolution
+    # line of sight to the target centre: no occupied cell outside the footprint(s)
+    t = np.linspace(0.0, 1.0, 24)[None, :]
+    prow = np.floor((ys[:, None] + (ty - ys[:, None]) * t - occ.origin_y) / occ.resolution).astype(np.int64) - r0
+    pcol = np.floor((xs[:, None] + (tx - xs[:, None]) * t - occ.origin_x) / occ.resolution).astype(np.int64) - c0
+    prow = np.clip(prow, 0, foot.shape[0] - 1)
+    pcol = np.clip(pcol, 0, foot.shape[1] - 1)
+    sub = occ.grid[r0:r1, c0:c1] == OCCUPIED
+    los = ~(sub[prow, pcol] & ~foot[prow, pcol]).any(axis=1)
+    if los.any():
+        rr, cc, xs, ys = rr[los], cc[los], xs[los], ys[los]
     ang = np.arctan2(ys - ty, xs - tx)
     sector = np.floor((ang + math.pi) / (2 * math.pi) * cfg.samples).astype(np.int64) % cfg.samples
     mid = 0.5 * (cfg.approach_min_m + cfg.approach_max_m)
