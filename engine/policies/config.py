@@ -137,6 +137,7 @@ class PlanningConfig(Section):
     )
     node_spacing_m: float = Field(2.0, gt=0.0, description="panorama when this far from every node")
     max_robots: int = Field(0, ge=0, description="0 = all robots; 1 = single-agent")
+    require_known_free: bool = Field(True, description="never send a goal or path outside known free space")
     share_map: bool = True
 
 

@@ -40,7 +40,7 @@ from engine.policies.planning import astar, path_waypoints, snap_to_traversable,
 from engine.policies.targets import arrivals, assign_targets, reapproach
 from engine.policies.verification import verification_step
 from engine.reducers import reduce
-from engine.reducers.state import OCCUPIED, UNKNOWN, MissionState, OccupancyMap, RobotState
+from engine.reducers.state import FREE, OCCUPIED, UNKNOWN, MissionState, OccupancyMap, RobotState
 
 LAST_ROUND = 3  # engine.runtime.MAX_ROUNDS - 1
 #: backing off after a collision: distance, how long at most, obstacle window
@@ -65,16 +65,39 @@ def _free_run(occ: OccupancyMap, blocked: np.ndarray, x: float, y: float, yaw: f
     return ESCAPE_WINDOW_M
 
 
-class _Emitter:
-    """Collects decisions and folds each into a local state copy."""
+def unsafe_reason(state: MissionState, cmd: CommandIssued) -> str | None:
+    """Why a waypoint command must not be sent: its goal or a path point not known free."""
+    occ = state.occupancy
+    if cmd.kind != "waypoint" or cmd.waypoint is None:
+        return None
+    if occ is None:
+        return "no map yet"
+    for x, y in ((cmd.waypoint.x, cmd.waypoint.y), *cmd.path):
+        r, c = occ.to_cell(x, y)
+        if not occ.inside(r, c) or occ.grid[r, c] != FREE:
+            return f"({x:.2f}, {y:.2f}) is not known free space"
+    return None
 
-    def __init__(self, state: MissionState):
+
+class _Emitter:
+    """Collects decisions and folds each into a local state copy.
+
+    Safety net: a waypoint command whose goal or path leaves known free space is never
+    emitted; a stop naming the reason takes its place (``planning.require_known_free``).
+    """
+
+    def __init__(self, state: MissionState, require_known_free: bool = True):
         self.state = state
         self.out: list[Event] = []
+        self.require_known_free = require_known_free
 
     def emit(self, events: Sequence[Event]) -> bool:
         asked = False
         for e in events:
+            if self.require_known_free and isinstance(e, CommandIssued):
+                why = unsafe_reason(self.state, e)
+                if why is not None:
+                    e = CommandIssued(robot=e.robot, kind="stop", purpose=f"unsafe goal: {why}")
             e = e.model_copy(update={"tick": self.state.tick})
             self.out.append(e)
             self.state = reduce(self.state, e)
@@ -93,7 +116,7 @@ class CoRelNavPolicy:
     def decide(self, state: MissionState) -> list[Event]:
         if not state.started or state.ended:
             return []
-        em = _Emitter(state)
+        em = _Emitter(state, self.config.planning.require_known_free)
         last = state.round >= LAST_ROUND
         if self._tasks(em) and not last:
             return em.out

@@ -51,9 +51,16 @@ def on_action(state: MissionState, e: ActionExecuted) -> MissionState:
 
 
 def on_status(state: MissionState, e: RobotStatusChanged) -> MissionState:
+    """A faulted or stopped robot drops its goal, and its target goes back to the pool."""
     robot = state.robot(e.robot)
     status = {"faulted": "faulted", "stopped": "stopped"}.get(e.status, "active")
-    return state.with_robot(replace(robot, status=status))  # type: ignore[arg-type]
+    if status == "active":
+        return state.with_robot(replace(robot, status="active"))
+    s = state.with_robot(replace(robot, status=status, goal=None, path=(), goal_task=None, goal_purpose="lost"))  # type: ignore[arg-type]
+    for task in s.tasks:
+        if task.status == "assigned" and task.robot == e.robot:
+            s = s.with_task(replace(task, status="verified", robot=None, approach=None))
+    return s
 
 
 def on_command(state: MissionState, e: CommandIssued) -> MissionState:

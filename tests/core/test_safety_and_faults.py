@@ -1,0 +1,56 @@
+"""Safety: no goal outside known free space; a faulted robot's target is reassigned."""
+
+from __future__ import annotations
+
+import numpy as np
+from core_doubles import wall_mission
+
+from engine.events.base import CameraIntrinsics, Pose
+from engine.events.types import (
+    CommandIssued,
+    FrameObserved,
+    MissionStarted,
+    RobotStatusChanged,
+    TargetAssigned,
+    TasksRegistered,
+    TaskSpec,
+    VerificationJudged,
+    Waypoint,
+)
+from engine.policies.corelnav import _Emitter, unsafe_reason
+from engine.reducers import fold, reduce
+
+
+def _mapped_state():  # type: ignore[no-untyped-def]
+    cam = CameraIntrinsics.from_hfov(160, 120)
+    frame = FrameObserved(robot="r0", pose=Pose(x=0.0, y=0.0, yaw=0.0), camera=cam,
+                          depth=np.full((120, 160), 3000, np.uint16), instances=np.zeros((120, 160), np.uint16))
+    start = MissionStarted(mission=wall_mission().model_dump(mode="json"), policy={}, preset="t", engine_version="t", seed=1)
+    return fold([start, frame])
+
+
+def test_a_goal_in_unknown_space_becomes_a_stop_naming_why() -> None:
+    s = _mapped_state()
+    safe = CommandIssued(robot="r0", kind="waypoint", waypoint=Waypoint(x=1.5, y=0.0), path=((0.5, 0.0), (1.5, 0.0)))
+    behind_wall = CommandIssued(robot="r0", kind="waypoint", waypoint=Waypoint(x=4.5, y=0.0), path=((1.0, 0.0), (4.5, 0.0)))
+    assert unsafe_reason(s, safe) is None
+    assert "not known free" in (unsafe_reason(s, behind_wall) or "")
+    em = _Emitter(s)
+    em.emit([safe, behind_wall])
+    assert [c.kind for c in em.out] == ["waypoint", "stop"]  # type: ignore[attr-defined]
+    assert em.out[1].purpose.startswith("unsafe goal")  # type: ignore[attr-defined]
+    assert em.state.robot("r0").goal is None  # the stop cleared the goal
+
+
+def test_a_faulted_robots_target_returns_to_the_pool() -> None:
+    s = _mapped_state()
+    s = reduce(s, TasksRegistered(tasks=(TaskSpec(id="t0", text="find a sofa", target="sofa"),)))
+    s = reduce(s, VerificationJudged(task="t0", target_id=3, nodes=(), answer="YES", gate=True))
+    s = reduce(s, TargetAssigned(task="t0", robot="r1", instance=3, approach=Waypoint(x=1.0, y=0.5), cost=2.0))
+    assert s.task("t0").status == "assigned"
+    s = reduce(s, RobotStatusChanged(robot="r1", status="faulted", reason="silent for 5 s"))
+    t = s.task("t0")
+    assert t.status == "verified" and t.robot is None and t.instance == 3
+    assert s.robot("r1").status == "faulted" and s.robot("r1").goal is None
+    s = reduce(s, RobotStatusChanged(robot="r1", status="reconnected"))
+    assert s.robot("r1").status == "active"
