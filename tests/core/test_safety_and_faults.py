@@ -12,8 +12,8 @@ from engine.events.types import (
     MissionStarted,
     RobotStatusChanged,
     TargetAssigned,
-    TasksRegistered,
     TaskSpec,
+    TasksRegistered,
     VerificationJudged,
     Waypoint,
 )
