@@ -1,0 +1,139 @@
+"""A whole mission with the LLM verifier over real HTTP, with injected faults.
+
+The "LLM" is a local OpenAI-compatible server on 127.0.0.1 that reads the prompt the
+verifier sends (instance table and clauses), answers it with the geometric verifier —
+so its verdicts are real — and misbehaves on schedule: 429s, 500s, a timeout and
+malformed JSON. The mission must still complete, the failures must be recorded as what
+they are, the API key must never reach the log, and the log must replay with the
+server gone.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import threading
+import time
+from collections.abc import Iterator
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from adapters.models.geometric import GeometricVerifier
+from adapters.sim.adapter import SimAdapter
+from adapters.sim.episodes import generate_episode
+from corelnav.providers import build_gateway, models_info
+from engine.events.log import read_log
+from engine.events.types import MissionEnded, ModelResponded
+from engine.policies.presets import make_policy, policy_from_log
+from engine.replay import replay
+from engine.runtime import run_mission
+
+KEY = "sk-mission-SECRET-42"
+CLAUSE = re.compile(r"^- rho=(\w+): (\w+)\((\w+), (.+)\)$")
+INSTANCE = re.compile(r"^- (\d+) (\w+) bbox=(\[[^\]]*\]) z=(\[[^\]]*\]|None)")
+
+
+def answer_prompt(text: str) -> dict[str, Any]:
+    """Rebuild the verifier payload from the prompt text and answer it geometrically."""
+    target = int(re.search(r"Candidate target: id (\d+) \((\w+)\)", text).group(1))  # type: ignore[union-attr]
+    category = re.search(r"Candidate target: id \d+ \((\w+)\)", text).group(1)  # type: ignore[union-attr]
+    clauses, rows = [], []
+    for line in text.splitlines():
+        if m := CLAUSE.match(line):
+            clauses.append({"rho": m.group(1), "predicate": m.group(2), "supports": [s.strip() for s in m.group(4).split(",")]})
+        elif m := INSTANCE.match(line):
+            bbox = json.loads(m.group(3))
+            rows.append({"id": int(m.group(1)), "category": m.group(2), "bbox": bbox, "z_range": [bbox[2], bbox[5]], "target": int(m.group(1)) == target})
+    payload = {"task": {"id": "t", "text": "", "target": category, "clauses": clauses}, "target_id": target, "instances": rows, "roi": {}, "aggregated": False}
+    ans = GeometricVerifier().call("verify_relation", payload)
+    assert ans.ok, ans.error
+    return ans.payload
+
+
+class FaultyLLM:
+    def __init__(self) -> None:
+        self.n = 0
+        self.faults: dict[str, int] = {"429": 0, "500": 0, "timeout": 0, "malformed": 0, "ok": 0}
+        outer = self
+
+        class Handler(BaseHTTPRequestHandler):
+            def do_POST(self) -> None:  # noqa: N802
+                body = json.loads(self.rfile.read(int(self.headers.get("Content-Length", "0"))))
+                assert self.headers.get("Authorization") == f"Bearer {KEY}"
+                outer.n += 1
+                k = outer.n
+                status, content = 200, None
+                if k % 5 == 1:
+                    status, kind = 429, "429"
+                elif k % 7 == 2:
+                    status, kind = 500, "500"
+                elif k == 4:
+                    time.sleep(1.0)
+                    kind = "timeout"
+                elif k % 6 == 3:
+                    content, kind = "Sure! Here is the verdict: {answer: YES", "malformed"
+                else:
+                    text = body["messages"][1]["content"][0]["text"]
+                    content, kind = json.dumps(answer_prompt(text)), "ok"
+                outer.faults[kind] += 1
+                data = json.dumps({"choices": [{"message": {"role": "assistant", "content": content or ""}}],
+                                   "usage": {"prompt_tokens": 200, "completion_tokens": 20}} if status == 200 else {"error": kind}).encode()
+                try:
+                    self.send_response(status)
+                    self.send_header("Content-Type", "application/json")
+                    self.send_header("Content-Length", str(len(data)))
+                    self.end_headers()
+                    self.wfile.write(data)
+                except (BrokenPipeError, ConnectionResetError):
+                    pass
+
+            def log_message(self, *args: Any) -> None:
+                pass
+
+        self.httpd = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
+        self.url = f"http://127.0.0.1:{self.httpd.server_address[1]}/v1"
+        threading.Thread(target=self.httpd.serve_forever, daemon=True).start()
+
+    def close(self) -> None:
+        self.httpd.shutdown()
+        self.httpd.server_close()
+
+
+@pytest.fixture
+def llm(monkeypatch: pytest.MonkeyPatch) -> Iterator[FaultyLLM]:
+    monkeypatch.setenv("CORELNAV_TEST_LLM_KEY", KEY)
+    s = FaultyLLM()
+    yield s
+    s.close()
+
+
+def test_mission_completes_through_a_faulty_llm_and_replays_offline(llm: FaultyLLM, tmp_path: Path) -> None:
+    m = generate_episode("relational", 1, 0)
+    models = m.models.model_copy(update={
+        "embedder": "hash",
+        "verifier": "llm",
+        "llm": m.models.llm.model_copy(update={"base_url": llm.url, "model": "fake-vlm", "api_key_env": "CORELNAV_TEST_LLM_KEY",
+                                               "timeout_s": 0.4, "max_retries": 1, "backoff_s": 0.01}),
+    })
+    m = m.model_copy(update={"models": models})
+    policy = make_policy("corelnav")
+    out = tmp_path / "llm.mcap"
+    result = run_mission(m, SimAdapter(), policy, build_gateway(m.models), out=out, ticks=150, models_info=models_info(m.models))
+    assert result.reason in ("budget", "tasks_closed")
+    events, report = read_log(out)
+    assert not report.truncated and isinstance(events[-1], MissionEnded)
+    answers = [e for e in events if isinstance(e, ModelResponded) and e.kind == "verify_relation"]
+    assert llm.faults["ok"] > 0 and answers, "the verifier was never asked"
+    assert any(a.ok and a.provider == "llm" for a in answers)
+    assert any(a.transport_failure for a in answers)  # 429/500 past the retry, or the timeout
+    assert all(a.latency_ms is not None for a in answers if a.provider == "llm")
+    if llm.faults["malformed"]:
+        assert any((not a.ok) and not a.transport_failure and "JSON" in (a.error or "").upper() for a in answers)
+    assert result.outcome["tokens"] > 0
+    assert KEY.encode() not in out.read_bytes()
+    llm.close()  # replay must not need the network
+    rep = replay(events, policy_from_log(events[0].preset, events[0].policy))
+    assert rep.divergence is None
