@@ -114,3 +114,19 @@ def test_unknown_category_in_an_instruction_is_bad_input(tmp_path: Path, mission
 def test_debug_shows_the_traceback(tmp_path: Path) -> None:
     proc = _cli("--debug", "inspect", str(tmp_path / "missing.mcap"))
     assert proc.returncode == 2 and "Traceback" in proc.stderr
+
+
+@pytest.mark.parametrize("embedder", ["hash", "minilm"])
+def test_same_mission_same_digest_across_processes_and_hash_seeds(tmp_path: Path, mission_file: Path, embedder: str) -> None:
+    m = json.loads(mission_file.read_text())
+    m["models"]["embedder"] = embedder
+    path = tmp_path / "m.json"
+    path.write_text(json.dumps(m))
+    digests = set()
+    for seed in ("0", "4242"):
+        env = dict(__import__("os").environ, PYTHONHASHSEED=seed)
+        proc = subprocess.run([sys.executable, "-m", "corelnav.cli", "run", str(path), "--ticks", "25", "--json", "--out", str(tmp_path / f"{seed}.mcap")],
+                              capture_output=True, text=True, cwd=ROOT, env=env)
+        assert proc.returncode == 0, proc.stderr
+        digests.add(json.loads(proc.stdout)["digest"])
+    assert len(digests) == 1
