@@ -36,7 +36,7 @@ from engine.policies.base import model_request
 from engine.policies.config import PolicyConfig
 from engine.policies.exploration import plan_exploration
 from engine.policies.field import field_texts
-from engine.policies.planning import astar, path_waypoints, snap_to_traversable, traversable
+from engine.policies.planning import PlanCache, astar, path_waypoints, snap_to_traversable
 from engine.policies.targets import arrivals, assign_targets, reapproach
 from engine.policies.verification import verification_step
 from engine.reducers import reduce
@@ -90,6 +90,8 @@ class _Emitter:
         self.state = state
         self.out: list[Event] = []
         self.require_known_free = require_known_free
+        #: traversability and distance fields shared by the stages of this call only
+        self.cache = PlanCache()
 
     def emit(self, events: Sequence[Event]) -> bool:
         asked = False
@@ -172,7 +174,7 @@ class CoRelNavPolicy:
         so an unreachable verified target never parks a robot.
         """
         em.emit(arrivals(em.state, self.config))
-        em.emit(assign_targets(em.state, self.config))
+        em.emit(assign_targets(em.state, self.config, em.cache))
         released: set[str] = set()
         for task in em.state.tasks:
             if task.status != "assigned" or task.robot is None or task.approach is None:
@@ -184,13 +186,13 @@ class CoRelNavPolicy:
             if robot.goal_purpose == purpose and robot.goal == task.approach and not self._stale(em.state, robot):
                 continue
             approach = task.approach
-            path = self._path(em.state, robot, approach)
+            path = self._path(em.state, robot, approach, em.cache)
             if path is None:
-                new = reapproach(em.state, self.config, task.spec.id, robot.id)
+                new = reapproach(em.state, self.config, task.spec.id, robot.id, em.cache)
                 if new is not None:
                     em.emit([new])
                     approach = new.approach
-                    path = self._path(em.state, robot, approach)
+                    path = self._path(em.state, robot, approach, em.cache)
             if path is None:
                 released.add(robot.id)
                 continue
@@ -218,7 +220,7 @@ class CoRelNavPolicy:
             return
         if not any(self._needs_plan(s, r) for r in explorers):
             return
-        plan = plan_exploration(s, self.config, [r.id for r in explorers])
+        plan = plan_exploration(s, self.config, [r.id for r in explorers], em.cache)
         em.emit(
             [
                 GoalsAssigned(
@@ -329,14 +331,15 @@ class CoRelNavPolicy:
         em.emit(cmds)
 
     # ------------------------------------------------------------------ helpers
-    def _path(self, s: MissionState, robot: RobotState, goal: Waypoint) -> tuple[tuple[float, float], ...] | None:
+    def _path(self, s: MissionState, robot: RobotState, goal: Waypoint, cache: PlanCache | None = None) -> tuple[tuple[float, float], ...] | None:
         """Waypoints to ``goal``: A* with ``clearance_m``, else with ``clearance_min_m``."""
         occ = s.occupancy
         if occ is None:
             return None
         pc = self.config.planning
+        cache = cache if cache is not None else PlanCache()
         for clearance in (pc.clearance_m, pc.clearance_min_m) if pc.clearance_min_m < pc.clearance_m else (pc.clearance_m,):
-            trav = traversable(occ, clearance)
+            trav = cache.traversable(occ, clearance)
             start = snap_to_traversable(trav, occ.to_cell(robot.pose.x, robot.pose.y), occ.resolution)
             end = snap_to_traversable(trav, occ.to_cell(goal.x, goal.y), occ.resolution)
             if start is None or end is None:

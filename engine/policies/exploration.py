@@ -35,6 +35,7 @@ from engine.policies.allocation import (
 )
 from engine.policies.config import PolicyConfig
 from engine.policies.frontiers import Candidate, FrontierContext, build_context, shortlist_logs
+from engine.policies.planning import PlanCache
 from engine.reducers.state import MissionState
 
 
@@ -118,11 +119,15 @@ def joint_plan(state: MissionState, cfg: PolicyConfig, ctx: FrontierContext, rob
     return _plan(chosen, q, kept, ctx)
 
 
-def plan_exploration(state: MissionState, cfg: PolicyConfig, robots: Sequence[str]) -> ExplorationPlan:
-    """Frontier goals for ``robots`` under ``cfg.exploration.strategy`` (pure, deterministic)."""
+def plan_exploration(state: MissionState, cfg: PolicyConfig, robots: Sequence[str], cache: PlanCache | None = None) -> ExplorationPlan:
+    """Frontier goals for ``robots`` under ``cfg.exploration.strategy`` (pure, deterministic).
+
+    ``cache`` shares traversability and distance fields with the other stages of one
+    policy call (``planning.PlanCache``); it changes no result.
+    """
     strategy = cfg.exploration.strategy
     ids = planning_robots(state, cfg, robots)
-    ctx = build_context(state, cfg, ids) if ids else None
+    ctx = build_context(state, cfg, ids, cache) if ids else None
     if ctx is None or not ctx.frontiers:
         return ExplorationPlan(shortlists=shortlist_logs(ctx) if ctx is not None else {})
     if strategy == "corelnav" and cfg.joint.enabled:

@@ -35,7 +35,7 @@ A bar is division by a fixed typical scale (``ShortlistConfig.scale_*``).
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -46,13 +46,11 @@ from engine.policies.field import compatibility, field_at, instance_xy
 from engine.policies.planning import (
     Cell,
     Graph,
+    PlanCache,
     action_count,
-    build_graph,
-    fields_from,
     flat_to_cells,
     path_waypoints,
     snap_to_traversable,
-    traversable,
     wrap_angle,
 )
 from engine.reducers.state import (
@@ -87,29 +85,99 @@ class Frontier:
     kind: str = "frontier"
 
 
-@dataclass(frozen=True, eq=False)
 class Candidate:
     """One shortlist entry of robot ``robot`` with every Eq. 3 term (raw, before bars).
 
     ``path`` holds full-grid flat cell indices from the robot to ``f``; ``unk`` is
     ``U_i(f)`` and ``end`` is ``V^end_i(f)`` as sorted visibility-cell indices.
+
+    Read-only. ``build_context`` creates candidates whose expensive terms (the
+    straightened path's ``waypoints``, ``A`` and thus ``P``, and the cell sets ``unk`` and
+    ``end``) are computed on first access by ``finish``; a candidate that cannot enter
+    its robot's top-K is never finished unless something reads those terms (a previous
+    goal it stands for, a baseline that picks it). Equality is identity.
     """
 
-    robot: str
-    frontier: Frontier
-    task: str | None
-    P: float
-    G: float
-    D: float
-    O: float  # noqa: E741 (the paper's symbol)
-    B: float
-    A: int
-    R: float
-    length_m: float
-    path: np.ndarray
-    waypoints: tuple[tuple[float, float], ...]
-    unk: np.ndarray
-    end: np.ndarray
+    __slots__ = ("robot", "frontier", "task", "G", "D", "O", "B", "R", "length_m", "path", "_P", "_A", "_waypoints", "_unk", "_end", "_finish")
+
+    def __init__(
+        self,
+        robot: str,
+        frontier: Frontier,
+        task: str | None,
+        P: float | None,
+        G: float,
+        D: float,
+        O: float,  # noqa: E741 (the paper's symbol)
+        B: float,
+        A: int | None,
+        R: float,
+        length_m: float,
+        path: np.ndarray,
+        waypoints: tuple[tuple[float, float], ...] | None,
+        unk: np.ndarray | None,
+        end: np.ndarray | None,
+        finish: Callable[[Candidate], tuple[tuple[tuple[float, float], ...], int, float, np.ndarray, np.ndarray]] | None = None,
+    ) -> None:
+        if finish is None and (P is None or A is None or waypoints is None or unk is None or end is None):
+            raise ValueError("a candidate without finish needs every term")
+        self.robot = robot
+        self.frontier = frontier
+        self.task = task
+        self.G = G
+        self.D = D
+        self.O = O
+        self.B = B
+        self.R = R
+        self.length_m = length_m
+        self.path = path
+        self._P = P
+        self._A = A
+        self._waypoints = waypoints
+        self._unk = unk
+        self._end = end
+        self._finish = finish
+
+    def _complete(self) -> None:
+        if self._finish is not None:
+            wps, A, P, unk, end = self._finish(self)
+            self._waypoints, self._A, self._P, self._unk, self._end = wps, A, P, unk, end
+            self._finish = None
+
+    @property
+    def finished(self) -> bool:
+        """Whether the expensive terms have been computed."""
+        return self._finish is None
+
+    @property
+    def P(self) -> float:
+        self._complete()
+        assert self._P is not None
+        return self._P
+
+    @property
+    def A(self) -> int:
+        self._complete()
+        assert self._A is not None
+        return self._A
+
+    @property
+    def waypoints(self) -> tuple[tuple[float, float], ...]:
+        self._complete()
+        assert self._waypoints is not None
+        return self._waypoints
+
+    @property
+    def unk(self) -> np.ndarray:
+        self._complete()
+        assert self._unk is not None
+        return self._unk
+
+    @property
+    def end(self) -> np.ndarray:
+        self._complete()
+        assert self._end is not None
+        return self._end
 
     def as_log(self) -> dict[str, float | str | None]:
         """The ``GoalsAssigned.shortlists`` entry ``{x, y, task, P, G, D, O, B, A, R}``."""
@@ -274,15 +342,30 @@ def vis_grid(occ: OccupancyMap, factor: int) -> VisGrid:
     return VisGrid(factor, occ.origin_x, occ.origin_y, occ.resolution * factor, blocked, weight)
 
 
-def visible_sets(vis: VisGrid, poses: np.ndarray, hfov_deg: float, range_m: float) -> list[np.ndarray]:
-    """``Vis(xi) ∩ X_unk`` per pose (x, y, yaw) as sorted unique coarse-cell indices.
+@dataclass(frozen=True, eq=False)
+class VisSets:
+    """``Vis(xi) ∩ X_unk`` of many poses as a dense membership matrix.
 
-    Rays span the HFOV about one coarse cell apart at full range and are sampled every
-    coarse cell; a ray stops at (and includes) its first blocking cell or the grid edge.
+    ``universe`` holds the sorted coarse-cell indices seen from some pose, ``member[p, u]``
+    whether pose ``p`` sees ``universe[u]`` and ``weight[u]`` that cell's fine-unknown count
+    (float, exact integers), so the weighted size of a union of pose sets is one row-wise
+    OR and one dot product.
     """
+
+    universe: np.ndarray
+    member: np.ndarray
+    weight: np.ndarray
+
+    def cells(self, mask: np.ndarray) -> np.ndarray:
+        """Sorted coarse-cell indices of a membership row (or an OR of rows)."""
+        return self.universe[np.flatnonzero(mask)]
+
+
+def visibility(vis: VisGrid, poses: np.ndarray, hfov_deg: float, range_m: float) -> VisSets:
+    """``Vis(xi) ∩ X_unk`` per pose (x, y, yaw), as ``VisSets`` (see ``visible_sets``)."""
     poses = np.asarray(poses, dtype=np.float64).reshape(-1, 3)
     if poses.shape[0] == 0:
-        return []
+        return VisSets(np.zeros(0, dtype=np.int64), np.zeros((0, 0), dtype=bool), np.zeros(0))
     steps = max(1, int(math.ceil(range_m / vis.resolution)))
     hfov = math.radians(hfov_deg)
     n_rays = max(2, int(math.ceil(hfov * steps)) + 1)
@@ -295,15 +378,35 @@ def visible_sets(vis: VisGrid, poses: np.ndarray, hfov_deg: float, range_m: floa
     rows = np.floor(pr[:, None, None] + np.sin(ang)[:, :, None] * t).astype(np.int64)
     cols = np.floor(pc[:, None, None] + np.cos(ang)[:, :, None] * t).astype(np.int64)
     inb = (rows >= 0) & (rows < hc) & (cols >= 0) & (cols < wc)
-    flat = np.where(inb, rows * wc + cols, 0)
-    blk = ~inb | vis.blocked.reshape(-1)[flat]
-    before = np.cumsum(blk, axis=2) - blk
-    seen = (before == 0) & inb & (vis.weight.reshape(-1)[flat] > 0)
-    pid = np.broadcast_to(np.arange(poses.shape[0])[:, None, None], seen.shape)
-    n_cells = hc * wc
-    keys = np.unique(pid[seen] * n_cells + flat[seen])
-    bounds = np.searchsorted(keys, np.arange(poses.shape[0] + 1) * n_cells)
-    return [keys[bounds[i] : bounds[i + 1]] - i * n_cells for i in range(poses.shape[0])]
+    flat = rows * wc + cols
+    flat[~inb] = 0
+    blk = ~inb
+    blk |= vis.blocked.reshape(-1)[flat]
+    # a sample is seen when no sample before it on its ray blocks (the first block is seen)
+    first = np.where(blk.any(axis=2), blk.argmax(axis=2), steps)
+    seen = np.arange(steps)[None, None, :] <= first[:, :, None]
+    seen &= inb
+    seen &= vis.weight.reshape(-1)[flat] > 0
+    pid = np.broadcast_to(np.arange(poses.shape[0])[:, None, None], seen.shape)[seen]
+    cells = flat[seen]
+    mark = np.zeros(hc * wc, dtype=bool)
+    mark[cells] = True
+    universe = np.flatnonzero(mark)
+    col = np.cumsum(mark) - 1
+    member = np.zeros((poses.shape[0], universe.size), dtype=bool)
+    member[pid, col[cells]] = True
+    weight = vis.weight.reshape(-1)[universe].astype(np.float64)
+    return VisSets(universe, member, weight)
+
+
+def visible_sets(vis: VisGrid, poses: np.ndarray, hfov_deg: float, range_m: float) -> list[np.ndarray]:
+    """``Vis(xi) ∩ X_unk`` per pose (x, y, yaw) as sorted unique coarse-cell indices.
+
+    Rays span the HFOV about one coarse cell apart at full range and are sampled every
+    coarse cell; a ray stops at (and includes) its first blocking cell or the grid edge.
+    """
+    vs = visibility(vis, poses, hfov_deg, range_m)
+    return [vs.cells(row) for row in vs.member]
 
 
 def camera_fov(robot: RobotState, cfg: ShortlistConfig) -> tuple[float, float]:
@@ -562,7 +665,7 @@ def _reachable(graph: Graph, dist: np.ndarray, goals: Sequence[Frontier]) -> tup
     return tuple(out)
 
 
-def build_context(state: MissionState, cfg: PolicyConfig, robots: Sequence[str]) -> FrontierContext | None:
+def build_context(state: MissionState, cfg: PolicyConfig, robots: Sequence[str], cache: PlanCache | None = None) -> FrontierContext | None:
     """Frontiers, rollouts and all scored candidates for ``robots`` (``None`` without a map).
 
     Goals, in this order of fallback: reachable frontiers and complementary viewpoints
@@ -570,10 +673,17 @@ def build_context(state: MissionState, cfg: PolicyConfig, robots: Sequence[str])
     map traversable with ``planning.clearance_m``, then, if that leaves nothing, with
     ``planning.clearance_min_m`` (a room behind a narrow gap between furniture).
     Frontier ids are renumbered ``0..n-1`` over the goals kept.
+
+    ``ctx.shortlists[r]`` is robot ``r``'s top-K by ``(-P, id)``; ``ctx.feasible[r]`` holds
+    every reachable candidate, the shortlist first, then the rest by decreasing upper
+    bound of ``P``. Only candidates whose upper bound (``A`` at least the forward steps of
+    the straight line to the goal) can still reach the top-K get their straightened path,
+    ``A`` and ``P`` computed here; the others compute them when read (see ``Candidate``).
     """
     occ = state.occupancy
     if occ is None:
         return None
+    cache = cache if cache is not None else PlanCache()
     sc = cfg.shortlist
     rstates = [state.robot(r) for r in robots]
     visited = sorted({p for r in state.robots for p in r.reached})
@@ -584,8 +694,8 @@ def build_context(state: MissionState, cfg: PolicyConfig, robots: Sequence[str])
     ctx: FrontierContext | None = None
     ctx_dist: tuple[np.ndarray, np.ndarray] | None = None
     for clearance in tiers:
-        trav = traversable(occ, clearance)
-        graph = build_graph(trav, occ.resolution)
+        trav = cache.traversable(occ, clearance)
+        graph = cache.graph(occ, clearance)
         ctx = FrontierContext(occ, trav, graph, (), vis, sc.eta)
         if graph is None:
             continue
@@ -593,7 +703,7 @@ def build_context(state: MissionState, cfg: PolicyConfig, robots: Sequence[str])
         ordered = [r for r in rstates if r.id in sources]
         if not ordered:
             continue
-        dist, pred = fields_from(graph, [sources[r.id] for r in ordered])
+        dist, pred = cache.rows(occ, clearance, [sources[r.id] for r in ordered])
         found = extract_frontiers(occ, trav, sc, visited)
         found = _reachable(graph, dist, found + view_points(state, trav, sc, visited, len(found)))
         if not found:
@@ -616,7 +726,8 @@ def build_context(state: MissionState, cfg: PolicyConfig, robots: Sequence[str])
     bonus = {t.spec.id: view_bonus(state, t.spec.id, frontiers, sc) for t in tasks}
     terminals = [terminal_pose(occ, f, sc.rollout_extend_m) for f in frontiers]
     goal_nodes = np.array([graph.node(f.cell) for f in frontiers])
-    pending: list[tuple[RobotState, Frontier, np.ndarray, float, list[int]]] = []
+    pending: list[tuple[RobotState, Frontier, np.ndarray, float]] = []
+    pose_rows: list[list[int]] = []
     pose_list: list[tuple[float, float, float]] = list(terminals)
     pose_index: dict[tuple[int, int, int], int] = {}
     for ri, robot in enumerate(ordered):
@@ -628,26 +739,44 @@ def build_context(state: MissionState, cfg: PolicyConfig, robots: Sequence[str])
                 continue
             full = graph.full_idx[paths[k]]
             xy = path_xy(occ, full)
-            ids = []
+            ids = [f.id]
             for p in rollout_poses(xy, f, sc):
                 key = (*occ.to_cell(p[0], p[1]), int(round(math.degrees(p[2]) / 5.0)) % 72)
                 if key not in pose_index:
                     pose_index[key] = len(pose_list)
                     pose_list.append(p)
                 ids.append(pose_index[key])
-            pending.append((robot, f, full, float(dist[ri][goal_nodes[k]]), ids))
+            pending.append((robot, f, full, float(dist[ri][goal_nodes[k]])))
+            pose_rows.append(ids)
     fov = camera_fov(ordered[0], sc)
-    sets = visible_sets(vis, np.array(pose_list), fov[0], fov[1])
+    vs = visibility(vis, np.array(pose_list), fov[0], fov[1])
+    # |U_i(f)| and |V^end_i(f)| of every candidate at once (exact integer counts)
+    width = max(len(r) for r in pose_rows)
+    rows_arr = np.array([r + [r[-1]] * (width - len(r)) for r in pose_rows], dtype=np.int64)
+    unions = np.asarray(vs.member[rows_arr].any(axis=1))
+    n_unk = unions @ vs.weight
+    n_end = vs.member[rows_arr[:, 0]] @ vs.weight
+    seen_flat = occ.seen_by.reshape(-1)
     nodes = {r.id: latest_node_pose(state, r.id) for r in ordered}
-    scored: dict[str, list[Candidate]] = {r.id: [] for r in ordered}
-    for robot, f, full, length, ids in pending:
-        end = sets[f.id]
-        unk = np.unique(np.concatenate([end, *(sets[i] for i in ids)]))
-        G = vis.count(unk) + sc.eta * vis.count(end)
+    w = occ.shape[1]
+
+    e_best: list[float] = []
+
+    def finisher(i: int) -> Callable[[Candidate], tuple[tuple[tuple[float, float], ...], int, float, np.ndarray, np.ndarray]]:
+        def finish(c: Candidate) -> tuple[tuple[tuple[float, float], ...], int, float, np.ndarray, np.ndarray]:
+            robot = pending[i][0]
+            wps = path_waypoints(occ, trav, flat_to_cells(c.path, w))
+            A = action_count([(robot.pose.x, robot.pose.y), *wps], robot.pose.yaw)
+            P = sc.w_u * c.G / sc.scale_gain_cells + e_best[i] - sc.w_a * A / sc.scale_actions - sc.w_h * c.R / sc.scale_reuse
+            return wps, A, P, vs.cells(unions[i]), vs.cells(vs.member[rows_arr[i, 0]])
+
+        return finish
+
+    by_robot: dict[str, list[tuple[float, int, Candidate]]] = {r.id: [] for r in ordered}
+    for i, (robot, f, full, length) in enumerate(pending):
+        G = float(n_unk[i]) + sc.eta * float(n_end[i])
         team = np.uint8(0xFF ^ (1 << (robot.index % 8)))
-        R = float(np.mean((occ.seen_by.reshape(-1)[full] & team) != 0)) if full.size else 0.0
-        wps = path_waypoints(occ, trav, flat_to_cells(full, occ.shape[1]))
-        A = action_count([(robot.pose.x, robot.pose.y), *wps], robot.pose.yaw)
+        R = float(np.mean((seen_flat[full] & team) != 0)) if full.size else 0.0
         best_t: str | None = None
         best_e, best_d, best_o, best_b = 0.0, 0.0, 0.0, 0.0
         for t in tasks:
@@ -658,12 +787,26 @@ def build_context(state: MissionState, cfg: PolicyConfig, robots: Sequence[str])
             E = sc.w_d * D / sc.scale_d + sc.w_o * obj / sc.scale_o + sc.w_b * B
             if best_t is None or E > best_e:
                 best_t, best_e, best_d, best_o, best_b = tid, E, D, obj, B
-        P = sc.w_u * G / sc.scale_gain_cells + best_e - sc.w_a * A / sc.scale_actions - sc.w_h * R / sc.scale_reuse
-        scored[robot.id].append(Candidate(robot.id, f, best_t, P, G, best_d, best_o, best_b, A, R, length, full, wps, unk, end))
-    for rid, cands in scored.items():
-        cands.sort(key=lambda c: (-c.P, c.frontier.id))
-        ctx.feasible[rid] = tuple(cands)
-        ctx.shortlists[rid] = tuple(cands[: sc.K])
+        cand = Candidate(robot.id, f, best_t, None, G, best_d, best_o, best_b, None, R, length, full, None, None, None, finisher(i))
+        e_best.append(best_e)
+        # A >= the forward steps of the straight line robot -> goal (the path is no shorter)
+        a_lb = max(0, math.ceil(math.hypot(f.xy[0] - robot.pose.x, f.xy[1] - robot.pose.y) / 0.25 - 1e-6)) if sc.w_a >= 0.0 else 0
+        bound = sc.w_u * G / sc.scale_gain_cells + best_e - sc.w_a * a_lb / sc.scale_actions - sc.w_h * R / sc.scale_reuse
+        by_robot[robot.id].append((bound, f.id, cand))
+    for rid, entries in by_robot.items():
+        entries.sort(key=lambda e: (-e[0], e[1]))
+        top: list[Candidate] = []
+        rest: list[Candidate] = []
+        for bound, _fid, cand in entries:
+            if sc.w_a >= 0.0 and len(top) >= sc.K:
+                kth = top[sc.K - 1]
+                if bound + 1e-9 < kth.P:
+                    rest.append(cand)
+                    continue
+            top.append(cand)
+            top.sort(key=lambda c: (-c.P, c.frontier.id))
+        ctx.feasible[rid] = tuple(top + rest)
+        ctx.shortlists[rid] = tuple(top[: sc.K])
     return ctx
 
 

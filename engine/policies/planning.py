@@ -359,24 +359,43 @@ def action_count(points: Sequence[tuple[float, float]], start_pose_yaw: float, s
     return n
 
 
+_LINSPACE: dict[int, np.ndarray] = {}
+
+
+def _unit_steps(m: int) -> np.ndarray:
+    """``np.linspace(0, 1, m)`` (memoized; read-only)."""
+    t = _LINSPACE.get(m)
+    if t is None:
+        t = np.linspace(0.0, 1.0, m)
+        t.setflags(write=False)
+        if len(_LINSPACE) < 4096:
+            _LINSPACE[m] = t
+    return t
+
+
 def _segments_clear(trav: np.ndarray, a: np.ndarray, bs: np.ndarray) -> np.ndarray:
     """For cell ``a`` (2,) and cells ``bs`` (J, 2): is the straight segment a->b inside ``trav``?
 
-    The segment is sampled every quarter cell; a sample's cell (nearest centre) must be
-    traversable. Exact enough on a grid whose traversable set already keeps the
-    clearance margin.
+    The segment is sampled every quarter cell (of the longest segment of the batch); a
+    sample's cell (nearest centre) must be traversable. Exact enough on a grid whose
+    traversable set already keeps the clearance margin. Cells outside the grid count as
+    not traversable.
     """
     if bs.shape[0] == 0:
         return np.zeros(0, dtype=bool)
     d = bs - a[None, :]
     m = int(np.ceil(np.abs(d).max() * 4.0)) + 1
-    t = np.linspace(0.0, 1.0, max(m, 2))
-    pts = a[None, None, :] + d[:, None, :] * t[None, :, None]
-    rc = np.rint(pts).astype(np.int64)
+    t = _unit_steps(max(m, 2))
+    rows = np.rint(a[0] + d[:, 0, None] * t[None, :]).astype(np.int64)
+    cols = np.rint(a[1] + d[:, 1, None] * t[None, :]).astype(np.int64)
     h, w = trav.shape
-    inb = (rc[..., 0] >= 0) & (rc[..., 0] < h) & (rc[..., 1] >= 0) & (rc[..., 1] < w)
-    ok = np.zeros(rc.shape[:2], dtype=bool)
-    ok[inb] = trav[rc[..., 0][inb], rc[..., 1][inb]]
+    lo, hi = bs.min(axis=0), bs.max(axis=0)
+    if min(a[0], lo[0]) >= 0 and min(a[1], lo[1]) >= 0 and max(a[0], hi[0]) <= h - 1 and max(a[1], hi[1]) <= w - 1:
+        # every sample lies between two cells of the grid, so it is inside too
+        return np.asarray(trav.reshape(-1)[rows * w + cols].all(axis=1))
+    inb = (rows >= 0) & (rows < h) & (cols >= 0) & (cols < w)
+    ok = np.zeros(rows.shape, dtype=bool)
+    ok[inb] = trav[rows[inb], cols[inb]]
     return np.asarray(ok.all(axis=1))
 
 
@@ -397,10 +416,9 @@ def smooth_path(trav: np.ndarray, cells: np.ndarray, resolution: float, max_seg_
     window = max(4, int(math.ceil(4.0 * max_seg_m / resolution)))
     while i < k - 1:
         hi = min(k - 1, i + window)
-        js = np.arange(i + 1, hi + 1)
-        ok = _segments_clear(trav, pts[i], pts[js])
+        ok = _segments_clear(trav, pts[i], pts[i + 1 : hi + 1])
         ok[0] = True  # adjacent path cells are always connected
-        j = int(js[np.flatnonzero(ok)[-1]])
+        j = i + 1 + int(np.flatnonzero(ok)[-1])
         keep.append(j)
         i = j
     return np.asarray(keep, dtype=np.int64)
@@ -441,3 +459,72 @@ def flat_to_cells(flat: np.ndarray, width: int) -> np.ndarray:
     """(K, 2) rows/cols of full-grid flat indices."""
     flat = np.asarray(flat, dtype=np.int64)
     return np.stack([flat // width, flat % width], axis=1) if flat.size else np.zeros((0, 2), dtype=np.int64)
+
+
+class PlanCache:
+    """Memo of traversability grids, graphs and distance fields for one policy call.
+
+    Keys are the identity of the occupancy grid object (``OccupancyMap`` and its arrays
+    are immutable, and the cache holds a reference to every grid it keyed, so an id is
+    never reused while the cache lives), the clearance and, for fields, the snapped
+    source cell. Every value is what the uncached function returns for the same
+    arguments, so sharing one cache between the stages of ``decide`` (targets,
+    exploration, paths) changes no decision. Build a fresh cache per call.
+    """
+
+    def __init__(self) -> None:
+        self._grids: dict[int, np.ndarray] = {}
+        self._trav: dict[tuple[int, float], np.ndarray] = {}
+        self._graph: dict[tuple[int, float], Graph | None] = {}
+        self._rows: dict[tuple[int, float, Cell], tuple[np.ndarray, np.ndarray]] = {}
+
+    def _key(self, occ: OccupancyMap, clearance_m: float) -> tuple[int, float]:
+        gid = id(occ.grid)
+        self._grids.setdefault(gid, occ.grid)
+        return (gid, float(clearance_m))
+
+    def traversable(self, occ: OccupancyMap, clearance_m: float) -> np.ndarray:
+        """``traversable(occ, clearance_m)`` (read-only)."""
+        key = self._key(occ, clearance_m)
+        trav = self._trav.get(key)
+        if trav is None:
+            trav = traversable(occ, clearance_m)
+            trav.setflags(write=False)
+            self._trav[key] = trav
+        return trav
+
+    def graph(self, occ: OccupancyMap, clearance_m: float) -> Graph | None:
+        """``build_graph`` of the cached traversable grid."""
+        key = self._key(occ, clearance_m)
+        if key not in self._graph:
+            self._graph[key] = build_graph(self.traversable(occ, clearance_m), occ.resolution)
+        return self._graph[key]
+
+    def rows(self, occ: OccupancyMap, clearance_m: float, sources: Sequence[Cell]) -> tuple[np.ndarray, np.ndarray]:
+        """``fields_from(graph, sources)`` for sources that are nodes of the cached graph.
+
+        Each source's row is computed once (csgraph's Dijkstra treats every source of a
+        multi-source call independently, so a row does not depend on its companions).
+        """
+        graph = self.graph(occ, clearance_m)
+        assert graph is not None
+        key = self._key(occ, clearance_m)
+        missing = [s for s in dict.fromkeys(sources) if (*key, s) not in self._rows]
+        if missing:
+            dd, pp = fields_from(graph, missing)
+            for k, s in enumerate(missing):
+                self._rows[(*key, s)] = (dd[k], pp[k])
+        if not sources:
+            return fields_from(graph, [])
+        got = [self._rows[(*key, s)] for s in sources]
+        return np.stack([g[0] for g in got]), np.stack([g[1] for g in got])
+
+    def distance_field(self, occ: OccupancyMap, clearance_m: float, start: Cell) -> tuple[np.ndarray, np.ndarray]:
+        """``distance_field(traversable(occ, clearance_m), start, occ.resolution)``."""
+        trav = self.traversable(occ, clearance_m)
+        src = snap_to_traversable(trav, start, occ.resolution)
+        graph = self.graph(occ, clearance_m) if src is not None else None
+        if src is None or graph is None:
+            return np.full(trav.shape, np.inf), np.full(trav.shape, -1, dtype=np.int64)
+        dd, pp = self.rows(occ, clearance_m, [src])
+        return to_full(graph, dd[0], pp[0], src)

@@ -34,7 +34,7 @@ from scipy.optimize import linear_sum_assignment
 
 from engine.events.types import TargetAssigned, TaskClosed, Waypoint
 from engine.policies.config import PolicyConfig, TargetConfig
-from engine.policies.planning import distance_field, traversable
+from engine.policies.planning import PlanCache
 from engine.policies.relations import Box, on
 from engine.reducers.state import (
     OCCUPIED,
@@ -151,7 +151,7 @@ def _holding(state: MissionState) -> set[str]:
 
 
 def cost_matrix(
-    state: MissionState, cfg: PolicyConfig
+    state: MissionState, cfg: PolicyConfig, cache: PlanCache | None = None
 ) -> tuple[list[str], list[str], np.ndarray, dict[tuple[int, int], Waypoint]]:
     """(task ids, robot ids, ``C_ij`` (inf = unreachable), best approach per pair (i, j))."""
     occ = state.occupancy
@@ -162,8 +162,9 @@ def cost_matrix(
     best: dict[tuple[int, int], Waypoint] = {}
     if occ is None or not tasks or not robots:
         return [t.spec.id for t in tasks], [r.id for r in robots], cost, best
+    cache = cache if cache is not None else PlanCache()
     for clearance in (cfg.planning.clearance_m, cfg.planning.clearance_min_m):
-        _fill(state, cfg, traversable(occ, clearance), tasks, robots, cost, best)
+        _fill(state, cfg, cache, clearance, tasks, robots, cost, best)
         if np.isfinite(cost).any():
             break
     return [t.spec.id for t in tasks], [r.id for r in robots], cost, best
@@ -172,7 +173,8 @@ def cost_matrix(
 def _fill(
     state: MissionState,
     cfg: PolicyConfig,
-    trav: np.ndarray,
+    cache: PlanCache,
+    clearance: float,
     tasks: list[TaskState],
     robots: list[RobotState],
     cost: np.ndarray,
@@ -181,9 +183,10 @@ def _fill(
     """``C_ij`` and the best approach per pair on one traversability grid (in place)."""
     occ = state.occupancy
     assert occ is not None
+    trav = cache.traversable(occ, clearance)
     sets = [approach_set(state, int(t.instance), trav, cfg.target) for t in tasks if t.instance is not None]
     for i, r in enumerate(robots):
-        dist, _pred = distance_field(trav, occ.to_cell(r.pose.x, r.pose.y), occ.resolution)
+        dist, _pred = cache.distance_field(occ, clearance, occ.to_cell(r.pose.x, r.pose.y))
         for j, a in enumerate(sets):
             if not a.cells:
                 continue
@@ -203,11 +206,11 @@ def hungarian(cost: np.ndarray) -> list[tuple[int, int]]:
     return [(int(i), int(j)) for i, j in zip(rows, cols, strict=True) if np.isfinite(cost[i, j])]
 
 
-def assign_targets(state: MissionState, cfg: PolicyConfig) -> list[TargetAssigned]:
+def assign_targets(state: MissionState, cfg: PolicyConfig, cache: PlanCache | None = None) -> list[TargetAssigned]:
     """``TargetAssigned`` for the Hungarian-optimal reachable (robot, verified task) pairs."""
     if not any(t.status == "verified" for t in state.tasks):
         return []
-    task_ids, robot_ids, cost, best = cost_matrix(state, cfg)
+    task_ids, robot_ids, cost, best = cost_matrix(state, cfg, cache)
     out = []
     for i, j in hungarian(cost):
         inst = state.task(task_ids[j]).instance
@@ -218,7 +221,7 @@ def assign_targets(state: MissionState, cfg: PolicyConfig) -> list[TargetAssigne
     return out
 
 
-def reapproach(state: MissionState, cfg: PolicyConfig, task_id: str, robot_id: str) -> TargetAssigned | None:
+def reapproach(state: MissionState, cfg: PolicyConfig, task_id: str, robot_id: str, cache: PlanCache | None = None) -> TargetAssigned | None:
     """A new approach pose for an assigned target whose current one the robot cannot reach.
 
     The reachable pose of ``A_j`` with the least path cost from the robot (same cost as
@@ -230,12 +233,13 @@ def reapproach(state: MissionState, cfg: PolicyConfig, task_id: str, robot_id: s
     if occ is None or task.instance is None or task.instance not in state.instances:
         return None
     robot = state.robot(robot_id)
+    cache = cache if cache is not None else PlanCache()
     for clearance in (cfg.planning.clearance_m, cfg.planning.clearance_min_m):
-        trav = traversable(occ, clearance)
+        trav = cache.traversable(occ, clearance)
         a = approach_set(state, int(task.instance), trav, cfg.target)
         if not a.cells:
             continue
-        dist, _pred = distance_field(trav, occ.to_cell(robot.pose.x, robot.pose.y), occ.resolution)
+        dist, _pred = cache.distance_field(occ, clearance, occ.to_cell(robot.pose.x, robot.pose.y))
         d = np.array([dist[c] for c in a.cells])
         k = int(np.argmin(d))
         if np.isfinite(d[k]):
