@@ -4,7 +4,9 @@ A synthetic 20 x 20 m indoor map at 0.075 m: a 3 x 3 grid of rooms with doorways
 furniture blocks, explored geodesically up to ``EXPLORED_M`` from the robots' start area
 (so frontiers lie on a realistic boundary), robots at free cells inside the explored
 area. For 1, 2, 4 and 8 robots, time ``plan_exploration`` over several maps and ticks;
-print p50/p99 in ms, JSON last.
+print p50/p99 in ms. For teams of at most 4 robots, also report the optimality gap of
+the bounded (beam, ``joint.beam_width``) search against exhaustive search on the same
+joint problems (``allocation.optimality_gap``: ``Q_exact - Q_beam >= 0``). JSON last.
 
     .venv/bin/python benchmarks/planning.py [--reps N] [--strategy corelnav]
 """
@@ -25,8 +27,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from engine.events.base import Pose  # noqa: E402
 from engine.events.types import TaskSpec  # noqa: E402
+from engine.policies.allocation import optimality_gap, problem_for  # noqa: E402
 from engine.policies.config import ExplorationConfig, PolicyConfig  # noqa: E402
-from engine.policies.exploration import plan_exploration  # noqa: E402
+from engine.policies.exploration import plan_exploration, planning_robots, previous_candidates  # noqa: E402
+from engine.policies.frontiers import build_context  # noqa: E402
 from engine.policies.planning import distance_field, traversable  # noqa: E402
 from engine.reducers.state import (  # noqa: E402
     FREE,
@@ -117,16 +121,48 @@ def bench(n_robots: int, reps: int, strategy: str) -> dict[str, float]:
     return {"p50_ms": round(statistics.median(times), 2), "p99_ms": round(p99, 2), "n": len(times)}
 
 
+def gaps(n_robots: int, reps: int) -> dict[str, float]:
+    """Beam vs exhaustive ``Q`` on the joint problems ``joint_plan`` would solve."""
+    cfg = PolicyConfig()
+    out = []
+    for seed in range(reps):
+        state = explored_state(seed, n_robots)
+        ids = planning_robots(state, cfg, [r.id for r in state.robots])
+        ctx = build_context(state, cfg, ids)
+        if ctx is None or not ctx.frontiers:
+            continue
+        prob = problem_for(ctx, cfg, previous_candidates(state, ctx, cfg.joint.prev_match_m))
+        robots = [r for r in ids if prob.options.get(r)]
+        g = optimality_gap(prob, robots, cfg.joint.beam_width)
+        if math.isfinite(g["gap"]):
+            out.append((g["gap"], g["exact"], prob.tuples_count(robots)))
+    if not out:
+        return {"n": 0}
+    return {
+        "n": len(out),
+        "beam_width": cfg.joint.beam_width,
+        "tuples_max": max(t for _, _, t in out),
+        "gap_mean": round(statistics.fmean(g for g, _, _ in out), 6),
+        "gap_max": round(max(g for g, _, _ in out), 6),
+        "rel_gap_max": round(max(g / abs(q) if q else 0.0 for g, q, _ in out), 6),
+        "suboptimal": sum(1 for g, _, _ in out if g > 1e-9),
+    }
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--reps", type=int, default=8)
     ap.add_argument("--strategy", default="corelnav")
     args = ap.parse_args()
     out = {}
+    gap = {}
     for k in (1, 2, 4, 8):
         out[str(k)] = bench(k, args.reps, args.strategy)
         print(f"{k} robots: {out[str(k)]}", file=sys.stderr)
-    print(json.dumps({"benchmark": "planning", "strategy": args.strategy, "robots": out}))
+        if k <= 4:
+            gap[str(k)] = gaps(k, args.reps)
+            print(f"{k} robots: beam vs exhaustive {gap[str(k)]}", file=sys.stderr)
+    print(json.dumps({"benchmark": "planning", "strategy": args.strategy, "robots": out, "optimality_gap": gap}))
 
 
 if __name__ == "__main__":

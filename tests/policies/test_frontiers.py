@@ -86,7 +86,10 @@ def test_shortlist_terms_are_pinned() -> None:
     assert ctx is not None
     cands = ctx.feasible["r0"]
     assert len(cands) == len(ctx.frontiers) and ctx.shortlists["r0"] == cands[: cfg.shortlist.K]
-    assert [c.P for c in cands] == sorted((c.P for c in cands), reverse=True)
+    short = ctx.shortlists["r0"]
+    assert [c.P for c in short] == sorted((c.P for c in short), reverse=True)
+    # the rest may be scored lazily, but none of it outranks the shortlist
+    assert all((-c.P, c.frontier.id) > (-short[-1].P, short[-1].frontier.id) for c in cands[len(short) :])
     sc = cfg.shortlist
     for c in cands:
         assert c.R == 1.0  # every path cell seen by the teammate
