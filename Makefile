@@ -33,13 +33,13 @@ $(FOXGLOVE_SCHEMAS): tools/foxglove-schemas/package.json tools/foxglove-schemas/
 
 ## test: lint, type-check and the whole test suite
 test: $(STAMP) $(MCAP_CHECK) $(FOXGLOVE_SCHEMAS)
-	$(BIN)/ruff check engine adapters corelnav tests benchmarks
+	$(BIN)/ruff check engine adapters corelnav tests benchmarks tools
 	$(BIN)/mypy engine adapters corelnav
-	$(BIN)/python -m pytest -q -p no:cacheprovider tests; rc=$$?; \
+	$(BIN)/python -m pytest -p no:cacheprovider -rs tests; rc=$$?; \
 	  if [ $$rc -eq 5 ]; then echo "pytest collected no tests: failing" >&2; exit 1; fi; exit $$rc
 
 lint: $(STAMP)
-	$(BIN)/ruff check engine adapters corelnav tests benchmarks
+	$(BIN)/ruff check engine adapters corelnav tests benchmarks tools
 
 typecheck: $(STAMP)
 	$(BIN)/mypy engine adapters corelnav
