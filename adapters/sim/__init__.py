@@ -6,12 +6,14 @@ from ``generate_world(seed)`` or a mission's ``world`` dict; ``generate_episode`
 """
 
 from adapters.sim.adapter import SimAdapter, camera_of, world_of
+from adapters.sim.catalog import CATEGORIES
 from adapters.sim.episodes import SUITES, generate_episode, generate_suite
+from adapters.sim.generate import generate_world
 from adapters.sim.metrics import score, spl_term, success_viewpoint
 from adapters.sim.motion import Collider, NavGrid
 from adapters.sim.noise import NoiseSpec, PerceptionNoise
 from adapters.sim.render import Frame, Scene, render, render_panorama
-from adapters.sim.world import CATEGORIES, World, generate_world, stable_seed
+from adapters.sim.world import World, stable_seed
 
 __all__ = [
     "CATEGORIES",

@@ -25,10 +25,11 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from adapters.sim import metrics
+from adapters.sim.generate import generate_world
 from adapters.sim.motion import Collider, State, follow, forward, turn, wrap
 from adapters.sim.noise import PerceptionNoise
 from adapters.sim.render import Frame, Scene, render, render_panorama
-from adapters.sim.world import World, generate_world
+from adapters.sim.world import World
 from engine.events.base import CameraIntrinsics, Event, Pose
 from engine.events.types import (
     ActionExecuted,

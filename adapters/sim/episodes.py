@@ -36,13 +36,13 @@ from typing import Any
 
 import numpy as np
 
+from adapters.sim.generate import generate_world
 from adapters.sim.metrics import SUCCESS_DIST
 from adapters.sim.motion import NavGrid
 from adapters.sim.world import (
     Obj,
     World,
     footprint_distance,
-    generate_world,
     rng_for,
     stable_seed,
     visible_from,

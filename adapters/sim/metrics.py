@@ -28,8 +28,9 @@ from typing import Any
 
 import numpy as np
 
+from adapters.sim.generate import generate_world
 from adapters.sim.motion import Collider
-from adapters.sim.world import Obj, World, footprint_distance, generate_world, visible_from
+from adapters.sim.world import Obj, World, footprint_distance, visible_from
 from engine.events.base import Event, Pose
 from engine.events.types import ActionExecuted, ModelResponded, TaskClosed
 from engine.mission import Mission

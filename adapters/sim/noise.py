@@ -25,7 +25,8 @@ import math
 import numpy as np
 from pydantic import Field
 
-from adapters.sim.world import CATEGORIES, rng_for
+from adapters.sim.catalog import CATEGORIES
+from adapters.sim.world import rng_for
 from engine.events.base import Frozen, Pose
 
 SPURIOUS_ID_BASE = 60000

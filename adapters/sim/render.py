@@ -28,7 +28,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from adapters.sim.world import World, category_color
+from adapters.sim.catalog import category_color
+from adapters.sim.world import World
 from engine.events.base import CameraIntrinsics
 
 WALL_RGB = np.array([205, 195, 175], np.float32)

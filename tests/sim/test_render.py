@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 from sim_scenes import box_world
 
+from adapters.sim.generate import generate_world
 from adapters.sim.render import Scene, panorama_yaws, render, render_panorama
-from adapters.sim.world import Rect, footprint_distance, generate_world, visible_from
+from adapters.sim.world import Rect, footprint_distance, visible_from
 from engine.events.base import CameraIntrinsics
 
 CAM = CameraIntrinsics.from_hfov(160, 120)

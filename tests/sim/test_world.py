@@ -9,15 +9,10 @@ import cv2
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from adapters.sim.catalog import CATALOG, CATEGORIES
+from adapters.sim.generate import generate_world
 from adapters.sim.motion import NavGrid
-from adapters.sim.world import (
-    CATALOG,
-    CATEGORIES,
-    ROOM_TYPES,
-    WALL_THICKNESS,
-    World,
-    generate_world,
-)
+from adapters.sim.world import ROOM_TYPES, WALL_THICKNESS, World
 
 
 @settings(max_examples=8, deadline=None)
