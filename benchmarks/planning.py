@@ -30,8 +30,8 @@ from engine.events.types import TaskSpec  # noqa: E402
 from engine.policies.allocation import optimality_gap, problem_for  # noqa: E402
 from engine.policies.config import ExplorationConfig, PolicyConfig  # noqa: E402
 from engine.policies.exploration import plan_exploration, planning_robots, previous_candidates  # noqa: E402
-from engine.policies.frontiers import build_context  # noqa: E402
 from engine.policies.planning import distance_field, traversable  # noqa: E402
+from engine.policies.shortlists import build_context  # noqa: E402
 from engine.reducers.state import (  # noqa: E402
     FREE,
     OCCUPIED,

@@ -37,8 +37,8 @@ import numpy as np
 from scipy import ndimage
 
 from engine.policies.config import JointConfig, PolicyConfig
-from engine.policies.frontiers import Candidate, FrontierContext
 from engine.policies.planning import build_graph, fields_from
+from engine.policies.shortlists import Candidate, FrontierContext
 
 #: coarsening of the traversability grid for d_geo
 DGEO_FACTOR = 3

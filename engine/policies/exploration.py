@@ -34,8 +34,8 @@ from engine.policies.allocation import (
     problem_for,
 )
 from engine.policies.config import PolicyConfig
-from engine.policies.frontiers import Candidate, FrontierContext, build_context, shortlist_logs
 from engine.policies.planning import PlanCache
+from engine.policies.shortlists import Candidate, FrontierContext, build_context, shortlist_logs
 from engine.reducers.state import MissionState
 
 

@@ -17,7 +17,9 @@ from engine.policies.allocation import (
 )
 from engine.policies.config import JointConfig, PolicyConfig
 from engine.policies.exploration import joint_plan
-from engine.policies.frontiers import Candidate, Frontier, FrontierContext, vis_grid
+from engine.policies.frontiers import Frontier
+from engine.policies.shortlists import Candidate, FrontierContext
+from engine.policies.visibility import vis_grid
 from engine.reducers.state import UNKNOWN, MissionState, OccupancyMap, RobotState, frozen_array
 
 RES = 0.1

@@ -10,8 +10,10 @@ from engine.events.base import Pose
 from engine.events.types import TaskSpec
 from engine.policies.config import PolicyConfig, ShortlistConfig
 from engine.policies.field import field_at
-from engine.policies.frontiers import build_context, extract_frontiers, vis_grid, visible_sets
+from engine.policies.frontiers import extract_frontiers
 from engine.policies.planning import action_count, traversable
+from engine.policies.shortlists import build_context
+from engine.policies.visibility import vis_grid, visible_sets
 from engine.reducers.state import (
     FREE,
     OCCUPIED,

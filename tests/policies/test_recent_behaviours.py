@@ -15,8 +15,9 @@ from engine.events.base import Pose
 from engine.events.types import CommandIssued, TaskSpec
 from engine.policies.config import PolicyConfig, ShortlistConfig, TargetConfig
 from engine.policies.corelnav import ESCAPE_M, ESCAPE_WINDOW_M, CoRelNavPolicy, _Emitter, _free_run
-from engine.policies.frontiers import build_context, extract_frontiers, open_unknown, view_points
+from engine.policies.frontiers import extract_frontiers, open_unknown, view_points
 from engine.policies.planning import distance_field, extract_path, path_waypoints, traversable
+from engine.policies.shortlists import build_context
 from engine.policies.targets import approach_set, footprint_cells
 from engine.reducers.state import (
     FREE,

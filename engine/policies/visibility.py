@@ -1,0 +1,130 @@
+"""``Vis(xi)``, the visibility of a pose, for the gain ``G_i(f)`` of Eq. 3.
+
+Eq. 3::
+
+    U_i(f)   = ( U_{xi in Gamma_i(f)} Vis(xi) ) ∩ X_unk
+    G_i(f)   = |U_i(f)| + eta |Vis(Gamma_i^end(f)) ∩ X_unk|
+    E^tau_i  = w_d D̄^tau_i(f) + w_o Ō^tau_i(f) + w_b B^tau_i(f)
+    P_i(f)   = w_u Ḡ_i(f) + max_tau E^tau_i(f) - w_a Ā_i(f) - w_h R̄_i(f)
+
+``Vis(xi)`` is 2-D ray casting with the camera HFOV and range (``camera_fov``):
+occupied cells block, unknown cells do not. Visibility is cast on cells ``vis_factor``
+map cells wide (``VisGrid``); a coarse cell counts the fine unknown cells inside it, so
+``|U|`` is in map cells. ``visibility`` casts many poses at once into a membership
+matrix (``VisSets``) so that the size of a union of pose sets is one OR and one dot
+product.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from engine.policies.config import ShortlistConfig
+from engine.reducers.state import OCCUPIED, UNKNOWN, OccupancyMap, RobotState
+
+
+@dataclass(frozen=True, eq=False)
+class VisGrid:
+    """The coarse visibility grid: blocking cells and fine-unknown counts per cell."""
+
+    factor: int
+    origin_x: float
+    origin_y: float
+    resolution: float
+    blocked: np.ndarray
+    weight: np.ndarray
+
+    def count(self, cells: np.ndarray) -> float:
+        """``|X ∩ X_unk|`` in map cells for sorted unique coarse indices ``cells``."""
+        return float(self.weight.reshape(-1)[cells].sum()) if cells.size else 0.0
+
+
+def vis_grid(occ: OccupancyMap, factor: int) -> VisGrid:
+    """Coarse grid: a cell blocks if any of its map cells is occupied; weight = unknown count."""
+    h, w = occ.shape
+    hp, wp = -(-h // factor) * factor, -(-w // factor) * factor
+    occd = np.zeros((hp, wp), dtype=bool)
+    unk = np.zeros((hp, wp), dtype=np.int32)
+    occd[:h, :w] = occ.grid == OCCUPIED
+    unk[:h, :w] = occ.grid == UNKNOWN
+    blocked = np.asarray(occd.reshape(hp // factor, factor, wp // factor, factor).any(axis=(1, 3)))
+    weight = unk.reshape(hp // factor, factor, wp // factor, factor).sum(axis=(1, 3))
+    return VisGrid(factor, occ.origin_x, occ.origin_y, occ.resolution * factor, blocked, weight)
+
+
+@dataclass(frozen=True, eq=False)
+class VisSets:
+    """``Vis(xi) ∩ X_unk`` of many poses as a dense membership matrix.
+
+    ``universe`` holds the sorted coarse-cell indices seen from some pose, ``member[p, u]``
+    whether pose ``p`` sees ``universe[u]`` and ``weight[u]`` that cell's fine-unknown count
+    (float, exact integers), so the weighted size of a union of pose sets is one row-wise
+    OR and one dot product.
+    """
+
+    universe: np.ndarray
+    member: np.ndarray
+    weight: np.ndarray
+
+    def cells(self, mask: np.ndarray) -> np.ndarray:
+        """Sorted coarse-cell indices of a membership row (or an OR of rows)."""
+        return self.universe[np.flatnonzero(mask)]
+
+
+def visibility(vis: VisGrid, poses: np.ndarray, hfov_deg: float, range_m: float) -> VisSets:
+    """``Vis(xi) ∩ X_unk`` per pose (x, y, yaw), as ``VisSets`` (see ``visible_sets``)."""
+    poses = np.asarray(poses, dtype=np.float64).reshape(-1, 3)
+    if poses.shape[0] == 0:
+        return VisSets(np.zeros(0, dtype=np.int64), np.zeros((0, 0), dtype=bool), np.zeros(0))
+    steps = max(1, int(math.ceil(range_m / vis.resolution)))
+    hfov = math.radians(hfov_deg)
+    n_rays = max(2, int(math.ceil(hfov * steps)) + 1)
+    offs = np.linspace(-hfov / 2.0, hfov / 2.0, n_rays)
+    t = np.arange(1, steps + 1, dtype=np.float64)
+    hc, wc = vis.blocked.shape
+    pr = (poses[:, 1] - vis.origin_y) / vis.resolution
+    pc = (poses[:, 0] - vis.origin_x) / vis.resolution
+    ang = poses[:, 2:3] + offs[None, :]
+    rows = np.floor(pr[:, None, None] + np.sin(ang)[:, :, None] * t).astype(np.int64)
+    cols = np.floor(pc[:, None, None] + np.cos(ang)[:, :, None] * t).astype(np.int64)
+    inb = (rows >= 0) & (rows < hc) & (cols >= 0) & (cols < wc)
+    flat = rows * wc + cols
+    flat[~inb] = 0
+    blk = ~inb
+    blk |= vis.blocked.reshape(-1)[flat]
+    # a sample is seen when no sample before it on its ray blocks (the first block is seen)
+    first = np.where(blk.any(axis=2), blk.argmax(axis=2), steps)
+    seen = np.arange(steps)[None, None, :] <= first[:, :, None]
+    seen &= inb
+    seen &= vis.weight.reshape(-1)[flat] > 0
+    pid = np.broadcast_to(np.arange(poses.shape[0])[:, None, None], seen.shape)[seen]
+    cells = flat[seen]
+    mark = np.zeros(hc * wc, dtype=bool)
+    mark[cells] = True
+    universe = np.flatnonzero(mark)
+    col = np.cumsum(mark) - 1
+    member = np.zeros((poses.shape[0], universe.size), dtype=bool)
+    member[pid, col[cells]] = True
+    weight = vis.weight.reshape(-1)[universe].astype(np.float64)
+    return VisSets(universe, member, weight)
+
+
+def visible_sets(vis: VisGrid, poses: np.ndarray, hfov_deg: float, range_m: float) -> list[np.ndarray]:
+    """``Vis(xi) ∩ X_unk`` per pose (x, y, yaw) as sorted unique coarse-cell indices.
+
+    Rays span the HFOV about one coarse cell apart at full range and are sampled every
+    coarse cell; a ray stops at (and includes) its first blocking cell or the grid edge.
+    """
+    vs = visibility(vis, poses, hfov_deg, range_m)
+    return [vs.cells(row) for row in vs.member]
+
+
+def camera_fov(robot: RobotState, cfg: ShortlistConfig) -> tuple[float, float]:
+    """(HFOV degrees, range m) from the robot's intrinsics, else the configured defaults."""
+    cam = robot.camera
+    if cam is None:
+        return (cfg.hfov_deg, cfg.vis_range_m)
+    return (math.degrees(2.0 * math.atan2(cam.width / 2.0, cam.fx)), float(cam.depth_max_m))
