@@ -107,3 +107,34 @@ def test_paired_bootstrap_brackets_a_known_difference() -> None:
     assert ci["lo"] < 0.3 < ci["hi"] and ci["lo"] > 0.15
     tables = build_tables(a + b, ["a", "b"])
     assert tables["table2"]["b"]["vs_ref"]["sr"]["diff"] == pytest.approx(-0.3)
+
+
+def test_ctrl_c_leaves_whole_episodes_and_the_rerun_completes_without_duplicates(tmp_path: Path) -> None:
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    db = f"sqlite:///{tmp_path}/r.db"
+    cmd = [sys.executable, "-m", "corelnav.cli", "bench", "--suite", "mixed", "--methods", "corelnav", "--episodes", "4", "--seed", "5",
+           "--workers", "1", "--ticks", "30", "--embedder", "hash", "--db", db, "--logs", str(tmp_path / "logs")]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and proc.poll() is None and _count(db) < 1:
+            time.sleep(0.2)
+        assert proc.poll() is None, "bench finished before it could be interrupted"
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode != 0 and "rerun the same command to resume" in err
+    stored = store.load_episodes(store.open_store(db))
+    assert 1 <= len(stored) < 4
+    assert all(e["status"] == "ok" and len(e["subtasks"]) == 2 for e in stored)  # whole episodes only
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert f"resuming: {len(stored)} of 4" in done.stderr
+    final = store.load_episodes(store.open_store(db))
+    assert sorted(e["index"] for e in final) == [0, 1, 2, 3]
