@@ -16,8 +16,10 @@ from typing import Any
 
 import click
 
+from adapters.models.parser import ParseError
 from engine.events.log import LogError, log_digest, read_log
 from engine.events.types import MissionEnded, MissionStarted
+from engine.events.upcast import SchemaVersionError
 from engine.gateway import ReplayMiss
 from engine.mission import Mission, MissionError, load_mission, mission_from_dict
 from engine.policies.config import ConfigKeyError, parse_set_options
@@ -28,8 +30,20 @@ from engine.policies.presets import (
     policy_from_log,
     prepare_mission,
 )
+from engine.vocabulary import UnknownCategory
+from engine.whatif import ForkError
 
-USER_ERRORS = (MissionError, ConfigKeyError, LogError, UnknownPreset, ReplayMiss)
+USER_ERRORS: tuple[type[Exception], ...] = (
+    MissionError,
+    ConfigKeyError,
+    LogError,
+    UnknownPreset,
+    ReplayMiss,
+    SchemaVersionError,
+    ForkError,
+    UnknownCategory,
+    ParseError,
+)
 
 
 class BadInput(click.ClickException):
@@ -57,16 +71,11 @@ class Group(click.Group):
         except click.exceptions.Exit:
             raise
         except Exception as e:
-            if not isinstance(e, USER_ERRORS) and not _is_user_error(e):
+            if not isinstance(e, USER_ERRORS):
                 raise
             if ctx.obj and ctx.obj.get("debug"):
                 traceback.print_exc()
             raise BadInput(str(e).splitlines()[0] if str(e) else type(e).__name__) from None
-
-
-def _is_user_error(e: Exception) -> bool:
-    name = type(e).__name__
-    return name in ("ParseError", "UnknownCategory", "WorldError", "SuiteError")
 
 
 @click.group(cls=Group)

@@ -148,6 +148,20 @@ def mission_done(state: MissionState) -> bool:
     return bool(state.tasks) and all(t.status == "closed" for t in state.tasks)
 
 
+def parse_failure(state: MissionState) -> str | None:
+    """Why the mission cannot go on: a tick ended with the parser's answers but no task.
+
+    A policy retries transport failures within the tick's rounds; when a tick ends with
+    answers and still no task, the policy has given up on the instruction.
+    """
+    if state.tasks or state.mission_tasks:
+        return None
+    answers = [r for rid, r in state.models.responses.items() if rid.startswith("parse_instruction:")]
+    if not answers:
+        return None
+    return f"the instruction could not be parsed: {answers[-1]['error'] or 'no tasks in the answer'}"
+
+
 def open_writer(out: str | Path | None, mission: Mission, preset: str, extra: dict[str, str] | None = None) -> LogWriter | None:
     if out is None:
         return None
@@ -226,6 +240,12 @@ def run_loop(
             if mission_done(rec.state):
                 reason = "tasks_closed"
                 break
+            failure = parse_failure(rec.state)
+            if failure is not None:
+                reason = "fault"
+                outcome = _end(rec, mission, adapter, reason, tick, error=failure)
+                _close(rec, adapter)
+                return RunResult(str(out) if out is not None else None, rec.digest.hexdigest(), outcome, tick, rec.count, reason, rec.state, hashes)
             if tick + 1 >= budget:
                 reason = "budget"
                 break

@@ -48,6 +48,9 @@ ESCAPE_M = 0.3
 ESCAPE_TICKS = 6
 ESCAPE_WINDOW_M = 0.6
 EMBED_BATCH = 64
+#: an instruction whose parse failed in transport is asked again, this many times in all;
+#: attempts fit rounds 0-2 of one tick and registration round 3 (runtime.MAX_ROUNDS = 4)
+PARSE_ATTEMPTS = 3
 
 
 def _free_run(occ: OccupancyMap, blocked: np.ndarray, x: float, y: float, yaw: float) -> float:
@@ -149,9 +152,10 @@ class CoRelNavPolicy:
                 return False
         if any(r.kind == "parse_instruction" for r in s.models.pending.values()):
             return False
-        if any(rid.startswith("parse_instruction:") for rid in s.models.responses):
-            return False  # the parser failed: nothing to do (the log says why)
-        return em.emit([model_request(s, "parse_instruction", {"text": s.instruction})])
+        answers = [r for rid, r in s.models.responses.items() if rid.startswith("parse_instruction:")]
+        if any(not r["transport_failure"] for r in answers) or len(answers) >= PARSE_ATTEMPTS:
+            return False  # the parser refused the instruction: the runtime ends the mission
+        return em.emit([model_request(s, "parse_instruction", {"text": s.instruction}, index=len(answers))])
 
     def _embeddings(self, em: _Emitter) -> bool:
         s = em.state

@@ -54,3 +54,22 @@ def test_a_faulted_robots_target_returns_to_the_pool() -> None:
     assert s.robot("r1").status == "faulted" and s.robot("r1").goal is None
     s = reduce(s, RobotStatusChanged(robot="r1", status="reconnected"))
     assert s.robot("r1").status == "active"
+
+
+def test_an_instruction_the_parser_refuses_ends_the_mission_as_a_fault(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    from adapters.models.embedders import HashingEmbedder
+    from adapters.models.parser import RuleParser
+    from adapters.sim.adapter import SimAdapter
+    from adapters.sim.episodes import generate_episode
+    from engine.events.log import read_log
+    from engine.events.types import MissionEnded
+    from engine.gateway import Gateway
+    from engine.policies.presets import make_policy
+    from engine.runtime import run_mission
+
+    m = generate_episode("mixed", 0, 0).model_copy(update={"tasks": (), "instruction": "find the hoverboard"})
+    res = run_mission(m, SimAdapter(), make_policy("corelnav"), Gateway([HashingEmbedder(), RuleParser()]), out=tmp_path / "p.mcap")
+    assert res.reason == "fault" and res.ticks == 0
+    assert "hoverboard" in res.outcome["error"]
+    events, _ = read_log(tmp_path / "p.mcap")
+    assert isinstance(events[-1], MissionEnded) and events[-1].reason == "fault"
