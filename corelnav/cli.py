@@ -366,15 +366,16 @@ def whatif(log: str, from_tick: int, preset: str | None, sets: tuple[str, ...], 
         policy = make_policy(preset, _overrides(sets))
     recorded = [e for e in events if isinstance(e, ModelResponded)]
     gateway = build_gateway(mission.models, mode="whatif", recorded=recorded)
+    parent_digest = log_digest(events)
     try:
         result = run_whatif(events, from_tick, policy, make_adapter, gateway, out, parent_path=log,
-                            models_info=models_info(mission.models), snapshots=snapshot_dir(log))
+                            models_info=models_info(mission.models), snapshots=snapshot_dir(log), parent_digest=parent_digest)
     except ForkError as e:
         raise BadInput(f"{log}: {e}") from None
     fork_events, _ = read_log(out)
     diff = first_difference(events, fork_events)
     if as_json:
-        click.echo(json.dumps({"log": out, "digest": result.digest, "parent_digest": log_digest(events), "outcome": result.outcome,
+        click.echo(json.dumps({"log": out, "digest": result.digest, "parent_digest": parent_digest, "outcome": result.outcome,
                                "parent_outcome": outcome_of(events), "first_difference": diff.to_dict() if diff else None,
                                "served_from_log": gateway.served_from_log, "model_calls": gateway.calls}, sort_keys=True, default=str))
         return

@@ -24,9 +24,10 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from engine.adapter import Adapter
 from engine.events.base import Event
-from engine.events.codec import content_digest
 from engine.events.log import log_digest
 from engine.events.types import CommandIssued, MissionEnded, MissionStarted, ModelResponded
 from engine.gateway import Gateway
@@ -69,6 +70,7 @@ def whatif(
     parent_path: str = "",
     models_info: dict[str, Any] | None = None,
     snapshots: str | Path | None = None,
+    parent_digest: str | None = None,
 ) -> RunResult:
     """Fork ``events`` at ``from_tick`` with ``policy``; ``snapshots`` is a state cache dir."""
     if not events or not isinstance(events[0], MissionStarted):
@@ -81,7 +83,7 @@ def whatif(
     prefix = fork_prefix(events, from_tick)
     fork_meta = {
         "parent": parent_path,
-        "parent_digest": log_digest(list(events)),
+        "parent_digest": parent_digest or log_digest(list(events)),
         "from_tick": str(from_tick),
         "parent_preset": start.preset,
         "parent_policy": json.dumps(start.policy, sort_keys=True),
@@ -115,13 +117,22 @@ def whatif(
     return run_loop(rec, mission, adapter, policy, gateway, out, from_tick, None, prologue)
 
 
+def _same_content(a: object, b: object) -> bool:
+    """Deep equality of decoded content; arrays compared by dtype, shape and values."""
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        return isinstance(a, np.ndarray) and isinstance(b, np.ndarray) and a.dtype == b.dtype and np.array_equal(a, b)
+    if isinstance(a, dict) and isinstance(b, dict):
+        return a.keys() == b.keys() and all(_same_content(a[k], b[k]) for k in a)
+    if isinstance(a, list | tuple) and isinstance(b, list | tuple):
+        return len(a) == len(b) and all(_same_content(x, y) for x, y in zip(a, b, strict=True))
+    return a == b
+
+
 def _check_reproduced(logged: list[Event], produced: list[Event]) -> None:
     if len(logged) != len(produced):
         raise ForkError(f"the adapter produced {len(produced)} observations up to the fork tick, the log has {len(logged)}")
     for a, b in zip(logged, produced, strict=True):
-        ca = a.decision_content()
-        cb = b.decision_content()
-        if content_digest(ca).digest() != content_digest(cb).digest():
+        if not _same_content(a.decision_content(), b.decision_content()):
             raise ForkError(f"the adapter no longer reproduces the log at tick {a.tick} ({type(a).__name__}); fork from an earlier tick")
 
 

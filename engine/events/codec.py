@@ -183,7 +183,7 @@ def _digest_update(h: Any, value: Any) -> None:
     elif isinstance(value, dict):
         h.update(b"{")
         for k in sorted(value):
-            h.update(canonical_json(str(k)).encode())
+            h.update(json.dumps(str(k)).encode())  # = canonical_json of a string key
             h.update(b":")
             _digest_update(h, value[k])
         h.update(b"}")
