@@ -186,6 +186,7 @@ def run(mission_path: str, out: str | None, seed: int | None, preset: str, sets:
 
 
 def log_summary(path: str) -> dict[str, Any]:
+    from engine.diff import task_timeline
     from engine.reducers import fold
     from engine.runtime import engine_outcome
 
@@ -219,13 +220,15 @@ def log_summary(path: str) -> dict[str, Any]:
         "bytes_discarded": report.bytes_discarded,
         "read_error": report.error,
         "event_types": dict(sorted(counts.items())),
+        "timelines": task_timeline(events),
     }
 
 
 @main.command()
 @click.argument("log")
 @click.option("--json", "as_json", is_flag=True)
-def inspect(log: str, as_json: bool) -> None:
+@click.option("--timeline", is_flag=True, help="per task: candidates, verdicts with the gate's reasons, assignment, closing")
+def inspect(log: str, as_json: bool, timeline: bool) -> None:
     """Summarize LOG: events, ticks, digest, outcome, truncation."""
     info = log_summary(log)
     if as_json:
@@ -237,6 +240,26 @@ def inspect(log: str, as_json: bool) -> None:
         click.echo(f"  truncated: recovered {info['recovered_events']} events, {info['bytes_discarded']} bytes lost")
     _print_outcome(info["outcome"])
     click.echo(f"  digest: {info['digest']}")
+    if timeline:
+        _print_timelines(info["timelines"])
+
+
+def _print_timelines(timelines: dict[str, list[dict[str, Any]]]) -> None:
+    """Per task, every proposal, verdict (with the gate's reason and clause bindings), assignment and closing."""
+    for task, steps in sorted(timelines.items()):
+        click.echo(f"  task {task}:")
+        for st in steps:
+            line = f"    @{st['tick']:>4} {st['what']:<9} #{st['instance']}"
+            if st["what"] == "candidate":
+                line += f" from node {st['node']}"
+            elif st["what"] == "verdict":
+                where = ("aggregated over nodes " if st["aggregated"] else "at node ") + ",".join(str(n) for n in st["nodes"])
+                line += f" {st['answer']:<9} gate={'pass' if st['gate'] else 'fail'} ({st['why']}) {where}"
+                for c in st["clauses"]:
+                    line += f"\n{'':22}{c.get('rho')}: {c.get('verdict')} supports {c.get('support_ids')}"
+            else:
+                line += f" robot {st['robot']}"
+            click.echo(line)
 
 
 # --------------------------------------------------------------------------- replay

@@ -74,7 +74,17 @@ def task_timeline(events: Sequence[Event]) -> dict[str, list[dict[str, Any]]]:
             out.setdefault(e.task, []).append({"tick": e.tick, "what": "candidate", "instance": e.target_id, "node": e.node})
         elif isinstance(e, VerificationJudged):
             out.setdefault(e.task, []).append(
-                {"tick": e.tick, "what": "verdict", "instance": e.target_id, "answer": e.answer, "gate": e.gate, "nodes": list(e.nodes)}
+                {
+                    "tick": e.tick,
+                    "what": "verdict",
+                    "instance": e.target_id,
+                    "answer": e.answer,
+                    "gate": e.gate,
+                    "why": e.gate_reason,
+                    "nodes": list(e.nodes),
+                    "aggregated": e.aggregated,
+                    "clauses": [dict(c) for c in e.clauses],
+                }
             )
         elif isinstance(e, TargetAssigned):
             out.setdefault(e.task, []).append({"tick": e.tick, "what": "assigned", "instance": e.instance, "robot": e.robot})

@@ -130,3 +130,13 @@ def test_same_mission_same_digest_across_processes_and_hash_seeds(tmp_path: Path
         assert proc.returncode == 0, proc.stderr
         digests.add(json.loads(proc.stdout)["digest"])
     assert len(digests) == 1
+
+
+def test_inspect_timeline_explains_each_verdict(run_log: Path) -> None:
+    info = json.loads(CliRunner().invoke(main, ["inspect", str(run_log), "--json"]).output)
+    verdicts = [s for steps in info["timelines"].values() for s in steps if s["what"] == "verdict"]
+    assert verdicts, "the run made no verification"
+    for v in verdicts:
+        assert v["answer"] in ("YES", "NO", "UNCERTAIN") and isinstance(v["gate"], bool) and v["why"]
+    text = CliRunner().invoke(main, ["inspect", str(run_log), "--timeline"]).output
+    assert "verdict" in text and "gate=" in text
