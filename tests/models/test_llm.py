@@ -3,13 +3,11 @@
 from __future__ import annotations
 
 import json
-import threading
-import time
-from collections.abc import Iterator
-from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+from collections.abc import Iterator, Mapping
 from typing import Any
 
 import pytest
+from openai_stub import StubServer
 
 from adapters.models.llm import ChatClient, LLMParser, LLMVerifier, extract_json
 from engine.events.types import Clause, TaskSpec
@@ -35,48 +33,19 @@ def completion(content: str, usage: dict[str, int] | None = None) -> dict[str, A
     return {"choices": [{"message": {"role": "assistant", "content": content}}], "usage": usage or {"prompt_tokens": 120, "completion_tokens": 30, "total_tokens": 150}}
 
 
-class Server:
+class Server(StubServer):
     """Scripted responses: each entry is (status, body dict or text, delay seconds)."""
 
     def __init__(self) -> None:
         self.script: list[tuple[int, Any, float]] = []
         self.seen: list[dict[str, Any]] = []
         self.auth: list[str | None] = []
-        outer = self
+        super().__init__(self._respond)
 
-        class Handler(BaseHTTPRequestHandler):
-            def do_POST(self) -> None:  # noqa: N802
-                n = int(self.headers.get("Content-Length", "0"))
-                outer.seen.append(json.loads(self.rfile.read(n)))
-                outer.auth.append(self.headers.get("Authorization"))
-                status, body, delay = outer.script.pop(0) if outer.script else (500, "script exhausted", 0.0)
-                if delay:
-                    time.sleep(delay)
-                data = (json.dumps(body) if not isinstance(body, str) else body).encode()
-                try:
-                    self.send_response(status)
-                    self.send_header("Content-Type", "application/json")
-                    self.send_header("Content-Length", str(len(data)))
-                    self.end_headers()
-                    self.wfile.write(data)
-                except (BrokenPipeError, ConnectionResetError):
-                    pass
-
-            def log_message(self, *args: Any) -> None:
-                pass
-
-        self.httpd = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
-        self.httpd.daemon_threads = True
-        self.thread = threading.Thread(target=self.httpd.serve_forever, kwargs={"poll_interval": 0.02}, daemon=True)
-        self.thread.start()
-
-    @property
-    def url(self) -> str:
-        return f"http://127.0.0.1:{self.httpd.server_address[1]}/v1"
-
-    def close(self) -> None:
-        self.httpd.shutdown()
-        self.httpd.server_close()
+    def _respond(self, body: dict[str, Any], headers: Mapping[str, str]) -> tuple[int, Any, float]:
+        self.seen.append(body)
+        self.auth.append(headers.get("Authorization"))
+        return self.script.pop(0) if self.script else (500, "script exhausted", 0.0)
 
 
 @pytest.fixture

@@ -12,14 +12,12 @@ from __future__ import annotations
 
 import json
 import re
-import threading
-import time
-from collections.abc import Iterator
-from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
 import pytest
+from openai_stub import StubServer
 
 from adapters.models.geometric import GeometricVerifier
 from adapters.sim.adapter import SimAdapter
@@ -53,53 +51,34 @@ def answer_prompt(text: str) -> dict[str, Any]:
     return ans.payload
 
 
-class FaultyLLM:
+class FaultyLLM(StubServer):
+    """Answers geometrically, but misbehaves on schedule (request k = 1, 2, ...)."""
+
     def __init__(self) -> None:
         self.n = 0
         self.faults: dict[str, int] = {"429": 0, "500": 0, "timeout": 0, "malformed": 0, "ok": 0}
-        outer = self
+        super().__init__(self._respond)
 
-        class Handler(BaseHTTPRequestHandler):
-            def do_POST(self) -> None:  # noqa: N802
-                body = json.loads(self.rfile.read(int(self.headers.get("Content-Length", "0"))))
-                assert self.headers.get("Authorization") == f"Bearer {KEY}"
-                outer.n += 1
-                k = outer.n
-                status, content = 200, None
-                if k % 5 == 1:
-                    status, kind = 429, "429"
-                elif k % 7 == 2:
-                    status, kind = 500, "500"
-                elif k == 4:
-                    time.sleep(1.0)
-                    kind = "timeout"
-                elif k % 6 == 3:
-                    content, kind = "Sure! Here is the verdict: {answer: YES", "malformed"
-                else:
-                    text = body["messages"][1]["content"][0]["text"]
-                    content, kind = json.dumps(answer_prompt(text)), "ok"
-                outer.faults[kind] += 1
-                data = json.dumps({"choices": [{"message": {"role": "assistant", "content": content or ""}}],
-                                   "usage": {"prompt_tokens": 200, "completion_tokens": 20}} if status == 200 else {"error": kind}).encode()
-                try:
-                    self.send_response(status)
-                    self.send_header("Content-Type", "application/json")
-                    self.send_header("Content-Length", str(len(data)))
-                    self.end_headers()
-                    self.wfile.write(data)
-                except (BrokenPipeError, ConnectionResetError):
-                    pass
-
-            def log_message(self, *args: Any) -> None:
-                pass
-
-        self.httpd = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
-        self.url = f"http://127.0.0.1:{self.httpd.server_address[1]}/v1"
-        threading.Thread(target=self.httpd.serve_forever, daemon=True).start()
-
-    def close(self) -> None:
-        self.httpd.shutdown()
-        self.httpd.server_close()
+    def _respond(self, body: dict[str, Any], headers: Mapping[str, str]) -> tuple[int, Any, float]:
+        assert headers.get("Authorization") == f"Bearer {KEY}"
+        self.n += 1
+        k = self.n
+        if k % 5 == 1:
+            kind, status, content, delay = "429", 429, None, 0.0
+        elif k % 7 == 2:
+            kind, status, content, delay = "500", 500, None, 0.0
+        elif k == 4:
+            kind, status, content, delay = "timeout", 200, json.dumps({"answer": "YES"}), 1.0
+        elif k % 6 == 3:
+            kind, status, content, delay = "malformed", 200, "Sure! Here is the verdict: {answer: YES", 0.0
+        else:
+            kind, status, delay = "ok", 200, 0.0
+            content = json.dumps(answer_prompt(body["messages"][1]["content"][0]["text"]))
+        self.faults[kind] += 1
+        if status != 200:
+            return status, {"error": kind}, delay
+        return status, {"choices": [{"message": {"role": "assistant", "content": content}}],
+                        "usage": {"prompt_tokens": 200, "completion_tokens": 20}}, delay
 
 
 @pytest.fixture
