@@ -138,3 +138,13 @@ def test_ctrl_c_leaves_whole_episodes_and_the_rerun_completes_without_duplicates
     assert f"resuming: {len(stored)} of 4" in done.stderr
     final = store.load_episodes(store.open_store(db))
     assert sorted(e["index"] for e in final) == [0, 1, 2, 3]
+
+
+def test_team_size_sweep_tabulates_each_size(tmp_path: Path) -> None:
+    md = run_bench(suite="four-task", methods=["corelnav"], episodes=1, seed=2, workers=1, executor="local", scheduler=None,
+                   db=f"sqlite:///{tmp_path}/r.db", logs_dir=str(tmp_path / "logs"), sizes=[1, 3], ticks=10, embedder="hash",
+                   overrides={}, json_path=str(tmp_path / "t.json"), md_path=None)
+    assert "**Team size**" in md and "1 robots" in md and "3 robots" in md
+    eps = json.loads((tmp_path / "t.json").read_text())["episodes"]
+    assert sorted(e["n_robots"] for e in eps) == [1, 3]
+    assert sorted(Path(e["log_path"]).parent.parent.name for e in eps) == ["r1", "r3"]
