@@ -170,7 +170,7 @@ class ModelRequested(Event):
     DECISION = True
     type: Literal["ModelRequested"] = "ModelRequested"
     request_id: str
-    kind: Literal["embed_text", "verify_relation", "parse_instruction", "assign_frontiers", "embed_image"]
+    kind: Literal["embed_text", "verify_relation", "parse_instruction"]
     payload: dict[str, Any]
     key: str
     refs: dict[str, Any] = Field(default_factory=dict)

@@ -19,7 +19,7 @@ def on_model_responded(state: MissionState, e: ModelResponded) -> MissionState:
     pending = dict(cache.pending)
     req = pending.pop(e.request_id, None)
     embeddings = cache.embeddings
-    if e.ok and req is not None and e.kind in ("embed_text", "embed_image") and e.vectors is not None:
+    if e.ok and req is not None and e.kind == "embed_text" and e.vectors is not None:
         embeddings = dict(embeddings)
         items = req.payload.get("texts") or req.payload.get("items") or []
         for i, text in enumerate(items):

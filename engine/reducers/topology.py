@@ -1,9 +1,8 @@
 """Topology nodes from panoramas (``G_t``): pose, visible set ``I_n``, sectors, text.
 
 In the simulator the node's text — what the node embedding ``e_n`` embeds — is the
-list of categories visible in its panorama, most prominent first: there is no
-image-text model offline. With an image embedder configured, the policy embeds the
-panorama itself instead (``embed_image``).
+list of categories visible in its panorama, most prominent first: no image-text model
+ships offline, so ``e_n = E_txt(text)`` stands in for the paper's ``E_img(Pi_n)``.
 """
 
 from __future__ import annotations
