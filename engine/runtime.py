@@ -227,6 +227,7 @@ def run_loop(
     budget = min(ticks, mission.budget_ticks) if ticks is not None else mission.budget_ticks
     hashes: list[str] = []
     reason = "budget"
+    error: str | None = None
     tick = start_tick
     try:
         prologue()
@@ -240,12 +241,10 @@ def run_loop(
             if mission_done(rec.state):
                 reason = "tasks_closed"
                 break
-            failure = parse_failure(rec.state)
-            if failure is not None:
+            error = parse_failure(rec.state)
+            if error is not None:
                 reason = "fault"
-                outcome = _end(rec, mission, adapter, reason, tick, error=failure)
-                _close(rec, adapter)
-                return RunResult(str(out) if out is not None else None, rec.digest.hexdigest(), outcome, tick, rec.count, reason, rec.state, hashes)
+                break
             if tick + 1 >= budget:
                 reason = "budget"
                 break
@@ -262,7 +261,7 @@ def run_loop(
         _end(rec, mission, adapter, reason, tick, error=f"{type(exc).__name__}: {exc}")
         _close(rec, adapter)
         raise
-    outcome = _end(rec, mission, adapter, reason, tick)
+    outcome = _end(rec, mission, adapter, reason, tick, error=error)
     _close(rec, adapter)
     return RunResult(
         log_path=str(out) if out is not None else None,
