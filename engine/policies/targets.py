@@ -46,8 +46,11 @@ from engine.reducers.state import (
 )
 
 CARRIER_MIN_Z = 0.2
-#: with a carrier, approach poses stay within approach_max_m + this of the target itself
-CARRIER_SLACK_M = 0.15
+#: the success distance of a navigation goal (the paper's success viewpoints: within
+#: 1.0 m of the target's footprint); with a carrier (a pillow on a bed) the approach pose
+#: must stay close enough to the target itself that stopping anywhere within arrive_m of
+#: it, with two cells of rasterization error, is still inside this distance
+SUCCESS_M = 1.0
 UNREACHABLE = 1e9
 
 
@@ -112,7 +115,12 @@ def approach_set(state: MissionState, target_id: int, trav: np.ndarray, cfg: Tar
         own = np.zeros_like(foot)
         tr, tc = footprint_cells(occ, insts[:1])
         own[tr - r0, tc - c0] = True
-        near_own = band & (ndimage.distance_transform_edt(~own) * occ.resolution <= cfg.approach_max_m + CARRIER_SLACK_M)
+        reach = SUCCESS_M - cfg.arrive_m - 2.0 * occ.resolution
+        own_dist = ndimage.distance_transform_edt(~own) * occ.resolution
+        near_own = band & (own_dist <= reach)
+        if not near_own.any() and band.any():
+            # a large carrier keeps every pose far: take the band cells closest to the target
+            near_own = band & (own_dist <= own_dist[band].min() + 2.0 * occ.resolution)
         band = near_own if near_own.any() else band
     rr, cc = np.nonzero(band)
     if rr.size == 0:
