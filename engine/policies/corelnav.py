@@ -37,7 +37,7 @@ from engine.policies.config import PolicyConfig
 from engine.policies.exploration import plan_exploration
 from engine.policies.field import field_texts
 from engine.policies.planning import PlanCache, astar, path_waypoints, snap_to_traversable
-from engine.policies.targets import arrivals, assign_targets, reapproach
+from engine.policies.targets import arrivals, assign_targets, final_steps, reapproach
 from engine.policies.verification import verification_step
 from engine.reducers import reduce
 from engine.reducers.state import FREE, OCCUPIED, UNKNOWN, MissionState, OccupancyMap, RobotState
@@ -179,12 +179,14 @@ class CoRelNavPolicy:
         """
         em.emit(arrivals(em.state, self.config))
         em.emit(assign_targets(em.state, self.config, em.cache))
+        stepping = final_steps(em.state, self.config)
+        em.emit(stepping)
         released: set[str] = set()
         for task in em.state.tasks:
             if task.status != "assigned" or task.robot is None or task.approach is None:
                 continue
             robot = em.state.robot(task.robot)
-            if self._escaping(em.state, robot):
+            if self._escaping(em.state, robot) or any(c.robot == robot.id for c in stepping):
                 continue
             purpose = f"target:{task.spec.id}"
             if robot.goal_purpose == purpose and robot.goal == task.approach and not self._stale(em.state, robot):

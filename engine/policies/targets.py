@@ -32,9 +32,9 @@ import numpy as np
 from scipy import ndimage
 from scipy.optimize import linear_sum_assignment
 
-from engine.events.types import TargetAssigned, TaskClosed, Waypoint
+from engine.events.types import CommandIssued, TargetAssigned, TaskClosed, Waypoint
 from engine.policies.config import PolicyConfig, TargetConfig
-from engine.policies.planning import PlanCache
+from engine.policies.planning import PlanCache, traversable
 from engine.policies.relations import Box, on
 from engine.reducers.state import (
     OCCUPIED,
@@ -51,6 +51,9 @@ CARRIER_MIN_Z = 0.2
 #: must stay close enough to the target itself that stopping anywhere within arrive_m of
 #: it, with two cells of rasterization error, is still inside this distance
 SUCCESS_M = 1.0
+#: the simulator's forward primitive and heading tolerance (a final step is one of them)
+STEP_M = 0.25
+HEADING_TOL = math.radians(15.0)
 UNREACHABLE = 1e9
 
 
@@ -259,13 +262,83 @@ def reapproach(state: MissionState, cfg: PolicyConfig, task_id: str, robot_id: s
     return TargetAssigned(tick=state.tick, task=task_id, robot=robot_id, instance=int(task.instance), approach=a.poses[k], cost=round(float(d[k]), 4))
 
 
+def target_gap(state: MissionState, robot: RobotState, instance: int) -> float:
+    """Planar distance from the robot to the observed footprint of ``instance``."""
+    b = state.instances[instance].bbox
+    dx = max(b[0] - robot.pose.x, 0.0, robot.pose.x - b[3])
+    dy = max(b[1] - robot.pose.y, 0.0, robot.pose.y - b[4])
+    return math.hypot(dx, dy)
+
+
+def _reach(state: MissionState, cfg: PolicyConfig) -> float:
+    res = state.occupancy.resolution if state.occupancy is not None else 0.075
+    return SUCCESS_M - 2.0 * res
+
+
+def _step_toward(state: MissionState, cfg: PolicyConfig, robot: RobotState, instance: int) -> CommandIssued | None:
+    """One primitive toward the target (turn, else a 0.25 m forward into traversable space)."""
+    occ = state.occupancy
+    if occ is None:
+        return None
+    tx, ty = state.instances[instance].center[:2]
+    bearing = math.atan2(ty - robot.pose.y, tx - robot.pose.x)
+    fx, fy = robot.pose.x + STEP_M * math.cos(bearing), robot.pose.y + STEP_M * math.sin(bearing)
+    r, c = occ.to_cell(fx, fy)
+    trav = traversable(occ, cfg.planning.clearance_min_m)
+    if not occ.inside(r, c) or not trav[r, c]:
+        return None
+    err = math.atan2(math.sin(bearing - robot.pose.yaw), math.cos(bearing - robot.pose.yaw))
+    if abs(err) > HEADING_TOL:
+        action = "turn_left" if err > 0 else "turn_right"
+    else:
+        action = "forward"
+    return CommandIssued(robot=robot.id, kind="action", action=action, purpose="final step toward the target")
+
+
+def _near_approach(robot: RobotState, approach: Waypoint, cfg: PolicyConfig) -> bool:
+    return math.hypot(robot.pose.x - approach.x, robot.pose.y - approach.y) <= cfg.target.arrive_m + 2 * STEP_M
+
+
 def arrivals(state: MissionState, cfg: PolicyConfig) -> list[TaskClosed]:
-    """``TaskClosed`` for assigned tasks whose robot is within ``arrive_m`` of the approach."""
+    """``TaskClosed`` when the assigned robot stands within the success distance of its target.
+
+    That is: within ``arrive_m`` of the approach pose with the target's observed footprint
+    inside ``SUCCESS_M`` (less two cells), or anywhere near the approach once that holds
+    after final steps (:func:`final_steps`), or at the approach pose when no step toward
+    the target is possible (the closest the robot can get).
+    """
     out = []
+    reach = _reach(state, cfg)
     for t in state.tasks:
         if t.status != "assigned" or t.robot is None or t.approach is None or t.instance is None:
             continue
         r = state.robot(t.robot)
-        if math.hypot(r.pose.x - t.approach.x, r.pose.y - t.approach.y) <= cfg.target.arrive_m:
+        at_approach = math.hypot(r.pose.x - t.approach.x, r.pose.y - t.approach.y) <= cfg.target.arrive_m
+        close_enough = t.instance in state.instances and target_gap(state, r, t.instance) <= reach
+        if (close_enough and (at_approach or _near_approach(r, t.approach, cfg))) or (
+            at_approach and (t.instance not in state.instances or _step_toward(state, cfg, r, t.instance) is None)
+        ):
             out.append(TaskClosed(tick=state.tick, task=t.spec.id, robot=r.id, instance=t.instance, reason="arrived"))
+    return out
+
+
+def final_steps(state: MissionState, cfg: PolicyConfig) -> list[CommandIssued]:
+    """Primitives for a robot at its approach pose but still outside the success distance.
+
+    The simulator's (and Nav2's) follower stops up to its reach radius short of a goal;
+    for a target on a large carrier the approach pose itself may sit near the edge of the
+    success distance. A turn or a 0.25 m step straight toward the target closes the gap.
+    """
+    out = []
+    reach = _reach(state, cfg)
+    for t in state.tasks:
+        if t.status != "assigned" or t.robot is None or t.approach is None or t.instance not in state.instances:
+            continue
+        assert t.instance is not None
+        r = state.robot(t.robot)
+        if not _near_approach(r, t.approach, cfg) or target_gap(state, r, t.instance) <= reach:
+            continue
+        step = _step_toward(state, cfg, r, t.instance)
+        if step is not None:
+            out.append(step.model_copy(update={"purpose": f"final:{t.spec.id}"}))
     return out

@@ -73,3 +73,35 @@ def test_an_instruction_the_parser_refuses_ends_the_mission_as_a_fault(tmp_path)
     assert "hoverboard" in res.outcome["error"]
     events, _ = read_log(tmp_path / "p.mcap")
     assert isinstance(events[-1], MissionEnded) and events[-1].reason == "fault"
+
+
+def _assigned_state(robot_x: float, yaw: float = 0.0):  # type: ignore[no-untyped-def]
+    from dataclasses import replace
+
+    from engine.reducers.state import InstanceRecord
+
+    s = _mapped_state()  # free space from the robot to a wall 3 m ahead along +x
+    pts = np.array([[2.0, -0.15, 0.3], [2.3, 0.15, 0.6]], np.float32)
+    s = replace(s, instances={**s.instances, 9: InstanceRecord(9, "pillow", pts, 1, 0, 0, frozenset({"r0"}))})
+    s = reduce(s, TasksRegistered(tasks=(TaskSpec(id="t0", text="find a pillow", target="pillow"),)))
+    s = reduce(s, VerificationJudged(task="t0", target_id=9, nodes=(), answer="YES", gate=True))
+    s = reduce(s, TargetAssigned(task="t0", robot="r0", instance=9, approach=Waypoint(x=0.9, y=0.0), cost=1.0))
+    return s.with_robot(replace(s.robot("r0"), pose=Pose(x=robot_x, y=0.0, yaw=yaw)))
+
+
+def test_a_robot_short_of_the_success_distance_steps_toward_its_target_then_closes() -> None:
+    from engine.policies.config import PolicyConfig
+    from engine.policies.targets import arrivals, final_steps, target_gap
+
+    cfg = PolicyConfig()
+    s = _assigned_state(0.95)  # at the approach pose, 1.05 m from the pillow's footprint
+    assert target_gap(s, s.robot("r0"), 9) > 1.0
+    assert arrivals(s, cfg) == []
+    (step,) = final_steps(s, cfg)
+    assert step.kind == "action" and step.action == "forward"
+    facing_away = _assigned_state(0.95, yaw=3.1)
+    assert final_steps(facing_away, cfg)[0].action in ("turn_left", "turn_right")
+    stepped = _assigned_state(1.2)  # one step later: 0.8 m from the footprint
+    assert final_steps(stepped, cfg) == []
+    (closed,) = arrivals(stepped, cfg)
+    assert closed.task == "t0" and closed.instance == 9
