@@ -19,6 +19,17 @@ PIXEL_STRIDE = 2
 MIN_PIXELS = 4
 
 
+def _surface_bounds(points: np.ndarray) -> tuple[float, float, float, float, float, float]:
+    """Bounds of the surfaces behind voxel centres: half a voxel beyond the centres' box.
+
+    Without it every observed box is up to a voxel too small, and relations decided at a
+    tolerance of a few centimetres (``under``: a lamp on a nightstand beside a bed) flip.
+    """
+    b = InstanceRecord.bounds_of(points)
+    h = VOXEL_M / 2.0
+    return (b[0] - h, b[1] - h, b[2] - h, b[3] + h, b[4] + h, b[5] + h)
+
+
 def _voxelize(points: np.ndarray) -> np.ndarray:
     keys = np.floor(points / VOXEL_M).astype(np.int64)
     uniq = np.unique(keys, axis=0)
@@ -66,7 +77,7 @@ def fold_instances(
                 last_tick=tick,
                 observers=frozenset({robot}),
                 pixels=int(count),
-                bounds=InstanceRecord.bounds_of(new_pts),
+                bounds=_surface_bounds(new_pts),
             )
         else:
             merged = _voxelize(np.concatenate([old.points, new_pts], axis=0))
@@ -79,6 +90,6 @@ def fold_instances(
                 last_tick=tick,
                 observers=old.observers | {robot},
                 pixels=old.pixels + int(count),
-                bounds=InstanceRecord.bounds_of(merged),
+                bounds=_surface_bounds(merged),
             )
     return out

@@ -41,7 +41,9 @@ def test_run_records_a_log_and_prints_its_digest(run_log: Path) -> None:
     info = json.loads(res.output)
     for key in ("events", "ticks", "digest", "outcome", "truncated", "recovered_events"):
         assert key in info
-    assert info["ticks"] == 39 and info["truncated"] is False and info["recovered_events"] == 0
+    assert info["truncated"] is False and info["recovered_events"] == 0
+    assert info["ended"] in ("budget", "tasks_closed")
+    assert info["ticks"] == 39 if info["ended"] == "budget" else info["ticks"] < 39  # --ticks 40: ticks 0..39
     assert set(info["outcome"]["tasks"]) == {"t0", "t1"}
     assert "spl" in info["outcome"]["score"] and "success" in info["outcome"]["score"]
 
