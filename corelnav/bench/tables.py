@@ -103,10 +103,6 @@ def paired_bootstrap(a: Sequence[Episode], b: Sequence[Episode], metric: Metric)
     return {"diff": float(point), "lo": float(np.percentile(d, 2.5)), "hi": float(np.percentile(d, 97.5)), "n": len(keys)}
 
 
-def _ok(episodes: Sequence[Episode]) -> list[Episode]:
-    return list(episodes)  # failed episodes count as failures (success False, SPL 0)
-
-
 def by_method(episodes: Sequence[Episode]) -> dict[str, list[Episode]]:
     out: dict[str, list[Episode]] = {}
     for ep in episodes:
@@ -130,7 +126,7 @@ def _class_is(cls: str) -> Callable[[Episode], bool]:
 
 
 def build_tables(episodes: Sequence[Episode], methods: Sequence[str] | None = None) -> dict[str, Any]:
-    groups = by_method(_ok(episodes))
+    groups = by_method(episodes)  # failed episodes count as failures (success False, SPL 0)
     order = [m for m in (methods or list(groups)) if m in groups]
     ref = order[0] if order else None
 

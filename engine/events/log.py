@@ -37,7 +37,7 @@ from mcap.writer import CompressionType, Writer
 from pydantic import ValidationError
 
 from engine.events.base import Event
-from engine.events.types import EVENT_ADAPTER, EVENT_TYPES
+from engine.events.types import EVENT_ADAPTER
 from engine.events.upcast import SchemaVersionError, upcast
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
@@ -248,10 +248,6 @@ def read_log(path: str | Path) -> tuple[list[Event], LogReport]:
     events.sort(key=lambda e: e.seq)
     report.events = len(events)
     return events, report
-
-
-def iter_types() -> tuple[type[Event], ...]:
-    return EVENT_TYPES
 
 
 def log_digest(events: list[Event]) -> str:

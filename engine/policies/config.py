@@ -98,7 +98,6 @@ class VerifyConfig(Section):
 
     enabled: bool = True
     cross_node: bool = True
-    share_evidence: bool = True
     theta_s: float = Field(
         0.1,
         description="s_n threshold; 0.1 (not 0.25) because the hash embedder's cos(c_tar, node text) is "
@@ -109,7 +108,6 @@ class VerifyConfig(Section):
     max_attempts: int = Field(3, ge=1)
     cooldown: int = Field(8, ge=0)
     roi_m: float = Field(4.0, gt=0.0)
-    uncertain_bonus: float = Field(1.0, ge=0.0)
     max_requests_per_tick: int = Field(2, ge=1)
     send_image: bool = Field(
         False,
@@ -138,7 +136,6 @@ class PlanningConfig(Section):
     node_spacing_m: float = Field(2.0, gt=0.0, description="panorama when this far from every node")
     max_robots: int = Field(0, ge=0, description="0 = all robots; 1 = single-agent")
     require_known_free: bool = Field(True, description="never send a goal or path outside known free space")
-    share_map: bool = True
 
 
 class PolicyConfig(BaseModel):

@@ -30,17 +30,6 @@ PRESETS: dict[str, dict[str, Any]] = {
     "dual-independent": {"exploration.strategy": "no_joint", "verify.cross_node": False, "shortlist.w_h": 0.0},
 }
 
-DESCRIPTIONS: dict[str, str] = {
-    "corelnav": "CoRelNav: field-guided shortlists, joint allocation, cross-node verification",
-    "greedy": "nearest non-conflicting frontier per robot (Visser et al.)",
-    "cost-utility": "each robot maximizes normalized gain minus weighted path cost (Julia et al.)",
-    "no-joint": "ablation: each robot takes its own best P_i (w/o Joint Allocation)",
-    "single-agent": "ablation: one robot, same mapping and verification",
-    "no-crossnode": "ablation: verification from single topology nodes only",
-    "embedding": "baseline: verification disabled, highest-similarity candidate",
-    "dual-independent": "approximation of VLN-Game (Dual): uncoordinated robots, single-view verification",
-}
-
 
 class UnknownPreset(ValueError):
     pass

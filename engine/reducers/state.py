@@ -265,8 +265,6 @@ class MissionState:
     assignment_q: float = 0.0
     #: per-tick counter of policy rounds, so a policy knows which round it is in
     round: int = 0
-    #: robots' node visits (robot, node) for "fresh nodes first"
-    verified_log: tuple[tuple[str, int, int], ...] = ()
 
     def robot(self, robot_id: str) -> RobotState:
         for r in self.robots:
