@@ -45,14 +45,14 @@ Per episode also (:func:`verdict_truth`, :func:`association_quality`):
   not counted). ``precision`` = yes_true / (yes_true + yes_false); ``false_positive_rate``
   = yes_false / (yes_false + no_true) (YES among the decisive verdicts on wrong targets);
   ``verdicts`` lists each one (tick, seq, task, instance, answer, object, correct).
-* ``association`` — from the final engine state, every instance with at least
-  ``ASSOC_MIN_POINTS`` points is matched. ``precision`` = instances that match a world
+* ``association`` — from the final engine state, every instance of ``I_t`` (confirmed;
+  ``tentative`` counts the others) with at least ``ASSOC_MIN_POINTS`` points is matched. ``precision`` = instances that match a world
   object (overlap >= ``MATCH_MIN``, whatever their label: a detector's confusion is not an
   association error) / instances evaluated; ``label_accuracy`` = matched instances whose
   category (the label-vote winner) is the object's. ``recall`` = observed objects that
   some evaluated instance matches / observed objects, where an object is *observed* when
-  at least ``SEEN_MIN_POINTS`` points of any engine instance vote for it (the truth of
-  what the robots' detectors saw and the engine kept). ``duplicates`` = world objects
+  some engine instance, tentative ones included, matches it (some detections were of
+  it; a few points of a neighbour's cloud near it do not make it observed). ``duplicates`` = world objects
   matched by more than one instance (two instances on one object: one duplicate);
   ``duplicate_instances`` = the instances beyond the first on those objects.
 
@@ -102,8 +102,6 @@ MATCH_MARGIN = 0.15
 MATCH_MIN = 0.5
 #: association quality counts engine instances with at least this many points
 ASSOC_MIN_POINTS = 8
-#: a world object is observed once this many engine-instance points vote for it
-SEEN_MIN_POINTS = 3
 #: a box without points is sampled as an n x n x n lattice
 BOX_LATTICE = 5
 #: nearest success viewpoints are searched on a grid of this pitch (m)
@@ -441,21 +439,21 @@ def association_quality(world: World, state: MissionState) -> dict[str, Any]:
     """Precision, recall and duplicates of the engine's final instance set (module docstring)."""
     total = len(state.instances)
     matched_by: dict[int, list[int]] = {}
-    seen_votes: dict[int, int] = {}
     evaluated = matched = same_label = 0
     unmatched: list[int] = []
-    for iid in sorted(state.instances):
-        rec = state.instances[iid]
+    tentative: dict[int, InstanceRecord] = getattr(state, "tentative", {})
+    observed_set: set[int] = set()
+    for iid in sorted({*state.instances, *tentative}):
+        rec = state.instances.get(iid) or tentative[iid]
         pts = np.asarray(rec.points, float).reshape(-1, 3)
-        if pts.shape[0] == 0:
-            continue
-        vid, _ = point_votes(world, pts)
-        for oid, n in zip(*np.unique(vid[vid != 0], return_counts=True), strict=True):
-            seen_votes[int(oid)] = seen_votes.get(int(oid), 0) + int(n)
         if pts.shape[0] < ASSOC_MIN_POINTS:
             continue
-        evaluated += 1
         oid, ov = match_world(world, points=pts)
+        if oid is not None and ov >= MATCH_MIN:
+            observed_set.add(oid)  # some detections were of this object
+        if iid not in state.instances:
+            continue
+        evaluated += 1
         if oid is None or ov < MATCH_MIN:
             unmatched.append(iid)
             continue
@@ -463,11 +461,12 @@ def association_quality(world: World, state: MissionState) -> dict[str, Any]:
         matched_by.setdefault(oid, []).append(iid)
         if rec.category == world.obj(oid).category:
             same_label += 1
-    observed = sorted(o for o, n in seen_votes.items() if n >= SEEN_MIN_POINTS)
+    observed = sorted(observed_set)
     recalled = sum(1 for o in observed if o in matched_by)
     dups = {o: ids for o, ids in sorted(matched_by.items()) if len(ids) > 1}
     return {
         "instances": total,
+        "tentative": len(tentative),
         "evaluated": evaluated,
         "matched": matched,
         "precision": _ratio(matched, evaluated),

@@ -24,6 +24,7 @@ class FieldConfig(Section):
     lambda_o: float = Field(0.5, ge=0.0, le=1.0)
     sigma: float = Field(1.5, gt=0.0, description="field bandwidth (m)")
     context_radius_m: float = Field(2.0, gt=0.0, description="nearby categories in d_j")
+    context_max: int = Field(3, ge=0, description="at most this many nearby categories in d_j (the nearest, named alphabetically)")
 
 
 class ShortlistConfig(Section):
@@ -164,6 +165,8 @@ class MappingConfig(Section):
     assoc_merge_overlap: float = Field(0.5, gt=0.0, le=1.0, description="instances overlapping this much (of the smaller) with alike labels are merged")
     assoc_merge_every: int = Field(10, ge=1, description="the merge pass runs every this many ticks (and after every panorama)")
     assoc_depth_band_m: float = Field(0.3, gt=0.0, description="a detection's pixels beyond this (or 3 robust sigmas) from its median depth are background")
+    assoc_confirm_obs: int = Field(2, ge=1, description="a tentative instance joins I_t once this many detections (views) made it")
+    assoc_confirm_support: float = Field(0.5, ge=0.0, description="... and their detection scores sum to at least this")
 
 
 class PolicyConfig(BaseModel):

@@ -27,6 +27,11 @@ detections are one physical object is decided here, from 3-D evidence, determini
    whose voxels overlap by ``assoc_merge_overlap`` (of the smaller) and whose labels are
    alike become one (the lower id survives); every reference to the other id — tracks,
    topology nodes, hypotheses, tasks — is renamed (:func:`rename`).
+8. **Confirmation.** A new instance is *tentative*: detections join it as any other,
+   but policies, the field and the verifier see only ``I_t`` (``MissionState.instances``),
+   which it joins once enough views made it (:func:`supported`). A detector's false
+   positive is one blob in one image; without this step every blob became an instance
+   that a relation's clause could bind to.
 
 Every loop runs over sorted keys: dict and set order never decide anything. Each
 instance keeps what it absorbed (``sources``, ``merged``) and why (``why``), which
@@ -420,6 +425,34 @@ def rename(state: MissionState, renamed: dict[int, int]) -> MissionState:
     return replace(state, tracks=tracks, topology=topo, hypotheses=tuple(hyps.values()), tasks=tasks)
 
 
+def supported(rec: InstanceRecord, rules: FoldRules) -> bool:
+    """Step 8: a tentative instance is confirmed (joins ``I_t``) once enough views made it.
+
+    ``n_obs >= assoc_confirm_obs`` and the summed detection scores ``>= assoc_confirm_support``:
+    a false positive is one blob in one image, a real object is detected again from the
+    next frame or the next panorama view.
+    """
+    return rec.n_obs >= rules.assoc_confirm_obs and sum(w for _, w in rec.votes) >= rules.assoc_confirm_support
+
+
+def _split(
+    pool: dict[int, InstanceRecord], confirmed: set[int], rules: FoldRules, tick: int
+) -> tuple[dict[int, InstanceRecord], dict[int, InstanceRecord]]:
+    """``pool`` as (confirmed ``I_t``, tentative); once confirmed, an instance stays so."""
+    instances: dict[int, InstanceRecord] = {}
+    tentative: dict[int, InstanceRecord] = {}
+    for iid in sorted(pool):
+        rec = pool[iid]
+        if iid in confirmed:
+            instances[iid] = rec
+        elif supported(rec, rules):
+            support = sum(w for _, w in rec.votes)
+            instances[iid] = replace(rec, why=_add_why(rec, (tick, "engine", 0, f"confirmed: {rec.n_obs} views, support {support:.2f}")))
+        else:
+            tentative[iid] = rec
+    return instances, tentative
+
+
 def fold_view(
     state: MissionState,
     depth_mm: np.ndarray,
@@ -430,10 +463,12 @@ def fold_view(
     robot: str,
     tick: int,
 ) -> tuple[MissionState, dict[int, int]]:
-    """:func:`associate` on a state; returns it and the view's local id -> instance id."""
-    a = associate(state.instances, state.tracks, state.next_instance, depth_mm, mask, detections, camera, pose, robot, tick,
-                  state.rules)
-    return replace(state, instances=a.instances, tracks=a.tracks, next_instance=a.next_instance), a.joined
+    """:func:`associate` on a state (over ``I_t`` and the tentative instances alike), then
+    step 8; returns it and the view's local id -> instance id."""
+    pool = {**state.instances, **state.tentative}
+    a = associate(pool, state.tracks, state.next_instance, depth_mm, mask, detections, camera, pose, robot, tick, state.rules)
+    instances, tentative = _split(a.instances, set(state.instances), state.rules, tick)
+    return replace(state, instances=instances, tentative=tentative, tracks=a.tracks, next_instance=a.next_instance), a.joined
 
 
 def merge_due(state: MissionState, tick: int) -> bool:
@@ -442,12 +477,18 @@ def merge_due(state: MissionState, tick: int) -> bool:
 
 
 def merge_now(state: MissionState, tick: int) -> MissionState:
-    """Run :func:`merge_pass` and rename every reference to the merged-away ids."""
-    instances, renamed = merge_pass(state.instances, state.rules, tick)
+    """Run :func:`merge_pass` and rename every reference to the merged-away ids.
+
+    A survivor is confirmed when it or any instance it absorbed was, or once the
+    union is supported (step 8)."""
+    pool = {**state.instances, **state.tentative}
+    instances, renamed = merge_pass(pool, state.rules, tick)
     state = replace(state, merged_tick=tick)
     if not renamed:
         return state
-    return rename(replace(state, instances=instances), renamed)
+    confirmed = {renamed.get(i, i) for i in state.instances}
+    kept, tentative = _split(instances, confirmed, state.rules, tick)
+    return rename(replace(state, instances=kept, tentative=tentative), renamed)
 
 
 __all__ = [
@@ -460,6 +501,7 @@ __all__ = [
     "merge_pass",
     "overlap",
     "rename",
+    "supported",
     "surface_bounds",
     "voxel_keys",
     "voxelize",

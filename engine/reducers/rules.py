@@ -63,6 +63,10 @@ class FoldRules:
     #: a detection's pixels farther than this (or 3 robust sigmas) from its median depth
     #: are background a bleeding mask took in (``mapping.assoc_depth_band_m``)
     assoc_depth_band_m: float = 0.3
+    #: a tentative instance joins ``I_t`` once this many detections (views) made it ...
+    assoc_confirm_obs: int = 2
+    #: ... and their scores sum to this much (``mapping.assoc_confirm_*``)
+    assoc_confirm_support: float = 0.5
 
 
 def _get(policy: dict[str, Any], section: str, key: str, default: Any) -> Any:
@@ -95,4 +99,7 @@ def rules_from_policy(policy: dict[str, Any], max_rounds: int = FoldRules.max_ro
         assoc_merge_overlap=float(_get(policy, m, "assoc_merge_overlap", d.assoc_merge_overlap)),
         assoc_merge_every=int(_get(policy, m, "assoc_merge_every", d.assoc_merge_every)),
         assoc_depth_band_m=float(_get(policy, m, "assoc_depth_band_m", d.assoc_depth_band_m)),
+        # absent: the log predates tentative instances, and every detection counted at once
+        assoc_confirm_obs=int(_get(policy, m, "assoc_confirm_obs", 1)),
+        assoc_confirm_support=float(_get(policy, m, "assoc_confirm_support", 0.0)),
     )

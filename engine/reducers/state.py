@@ -300,7 +300,12 @@ class MissionState:
     embedder: str = "minilm"
     robots: tuple[RobotState, ...] = ()
     occupancy: OccupancyMap | None = None
+    #: ``I_t``: the confirmed instances, the only ones policies, the field and the
+    #: verifier see (association promotes a tentative instance once it is supported)
     instances: dict[int, InstanceRecord] = field(default_factory=dict)
+    #: instances seen too few times to count yet (one detection may be a false
+    #: positive); association matches detections against them as against ``instances``
+    tentative: dict[int, InstanceRecord] = field(default_factory=dict)
     #: the id the next new instance gets (engine ids: 1, 2, ...)
     next_instance: int = 1
     #: (robot, local detection id) -> (instance id, last tick seen): each robot's tracks

@@ -25,15 +25,21 @@ from engine.events.types import TaskSpec, TasksRegistered
 from engine.hashing import state_hash
 from engine.reducers import fold, reduce
 from engine.reducers.association import merge_now, overlap, voxel_keys
-from engine.reducers.state import Hypothesis, MissionState
+from engine.reducers.rules import rules_from_policy
+from engine.reducers.state import Hypothesis, InstanceRecord, MissionState
 
 BED = (3.0, -0.8, 0.0, 5.0, 0.8, 0.6)
 SOFA_A = (3.0, -1.7, 0.0, 3.8, -0.9, 0.8)
 SOFA_B = (3.0, -0.4, 0.0, 3.8, 0.4, 0.8)  # 0.5 m beside SOFA_A
 
 
+def _every(s: MissionState) -> dict[int, InstanceRecord]:
+    """``I_t`` and the tentative instances (one view makes an instance tentative)."""
+    return {**s.instances, **s.tentative}
+
+
 def _categories(s: MissionState) -> list[str]:
-    return sorted(i.category for i in s.instances.values())
+    return sorted(i.category for i in _every(s).values())
 
 
 def test_two_robots_seeing_one_object_under_different_local_ids_make_one_instance() -> None:
@@ -91,7 +97,7 @@ def test_a_reused_tracker_id_on_a_far_object_makes_a_new_instance() -> None:
     s = reduce(s, frame("r0", Pose(x=0.0, y=0.0), [(5, "sofa", SOFA_A)], tick=0))
     far = (3.0, 3.0, 0.0, 3.8, 3.8, 0.8)
     s = reduce(s, frame("r0", Pose(x=0.0, y=3.4), [(5, "sofa", far)], tick=1))
-    assert len(s.instances) == 2
+    assert len(_every(s)) == 2
 
 
 def test_overlapping_instances_are_merged_and_references_renamed() -> None:
@@ -103,17 +109,46 @@ def test_overlapping_instances_are_merged_and_references_renamed() -> None:
     right = (3.0, 0.4, 0.0, 5.0, 1.5, 0.6)
     s = reduce(s, frame("r0", Pose(x=0.0, y=-1.0), [(1, "bed", left)], tick=0))
     s = reduce(s, frame("r1", Pose(x=0.0, y=1.0), [(2, "bed", right)], tick=0))
-    assert len(s.instances) == 2
+    s = reduce(s, frame("r1", Pose(x=0.1, y=1.0), [(2, "bed", right)], tick=1))  # #2 confirmed, #1 tentative
+    assert sorted(s.instances) == [2] and sorted(s.tentative) == [1]
     s = reduce(s, TasksRegistered(tasks=(TaskSpec(id="t0", text="a bed", target="bed"),)))
     s = replace(s, hypotheses=(Hypothesis(task="t0", target_id=2, nodes=(0,)),))
-    s = reduce(s, frame("r0", Pose(x=0.0, y=0.0), [(3, "bed", (3.0, -1.5, 0.0, 5.0, 1.5, 0.6))], tick=1))
-    before = len(s.instances)
+    s = reduce(s, frame("r0", Pose(x=0.0, y=0.0), [(3, "bed", (3.0, -1.5, 0.0, 5.0, 1.5, 0.6))], tick=2))
+    before = len(_every(s))
     s = merge_now(s, 10)
-    assert len(s.instances) < before
-    survivor = min(s.instances)
-    assert all(h.target_id in s.instances for h in s.hypotheses)
-    assert s.instances[survivor].merged
+    assert len(_every(s)) < before
+    # the survivor is the lower id (#1, tentative before) and is confirmed: it absorbed #2
+    assert sorted(s.instances) == [1] and not s.tentative
+    assert all(h.target_id == 1 for h in s.hypotheses)
+    assert 2 in s.instances[1].merged
     assert all(g in s.instances for g, _t in s.tracks.values())
+
+
+def test_one_view_makes_a_tentative_instance_that_a_second_view_confirms() -> None:
+    """A detector's false positive is one blob in one image: it must not reach ``I_t``."""
+    s = reduce(started(), frame("r0", Pose(x=0.0, y=0.0), [(5, "bed", BED)], tick=0))
+    assert not s.instances and sorted(s.tentative) == [1]
+    s = reduce(s, frame("r0", Pose(x=0.2, y=0.0), [(5, "bed", BED)], tick=1))
+    assert sorted(s.instances) == [1] and not s.tentative
+    assert any(why.startswith("confirmed: 2 views") for _t, _r, _l, why in s.instances[1].why)
+
+
+def test_weak_detections_stay_tentative_until_their_scores_add_up() -> None:
+    """``assoc_confirm_support``: two views of score 0.2 are not enough, a third of 0.2 is."""
+    s = started()
+    for t in range(2):
+        s = reduce(s, frame("r0", Pose(x=0.1 * t, y=0.0), [(5, "bed", BED)], tick=t, score=0.2))
+    assert not s.instances and s.tentative[1].n_obs == 2
+    s = reduce(s, frame("r0", Pose(x=0.2, y=0.0), [(5, "bed", BED)], tick=2, score=0.2))
+    assert sorted(s.instances) == [1]
+
+
+def test_a_log_from_before_confirmation_folds_every_detection_at_once() -> None:
+    """An older engine had no tentative stage: its logs (no ``assoc_confirm_*`` key) fold as it did."""
+    old = rules_from_policy({"mapping": {"voxel_m": 0.05}})
+    assert (old.assoc_confirm_obs, old.assoc_confirm_support) == (1, 0.0)
+    s = reduce(replace(started(), rules=old), frame("r0", Pose(x=0.0, y=0.0), [(5, "bed", BED)], tick=0))
+    assert sorted(s.instances) == [1] and not s.tentative
 
 
 def test_overlap_counts_voxels_within_one_voxel() -> None:

@@ -236,11 +236,13 @@ def test_association_precision_recall_and_duplicates() -> None:
         2: record(2, "bed", half_b),
         3: record(3, "sofa", surface_points(CHAIR)),  # the chair, mislabelled: still the chair
         4: record(4, "table", surface_points((6.8, 6.8, 0.0, 7.2, 7.2, 0.5))),  # nothing there
-        5: record(5, "bed", surface_points(BED2)[:4]),  # 4 points on bed #3: too few to score, but #3 was seen
+        5: record(5, "bed", surface_points(BED2)[:4]),  # 4 points on bed #3: too few to score or to count as seen
         6: record(6, "pillow", surface_points(PILLOW)),
+    }, tentative={
+        7: record(7, "bed", surface_points(BED2)),  # bed #3 was detected, but never confirmed: not recalled
     })
     a = association_quality(W, st)
-    assert (a["instances"], a["evaluated"], a["matched"]) == (6, 5, 4)
+    assert (a["instances"], a["tentative"], a["evaluated"], a["matched"]) == (6, 1, 5, 4)
     assert a["precision"] == pytest.approx(4 / 5) and a["label_accuracy"] == pytest.approx(3 / 4)
     assert a["observed_objects"] == 4 and a["recalled"] == 3 and a["recall"] == pytest.approx(3 / 4)
     assert a["duplicates"] == 1 and a["duplicate_instances"] == 1 and a["duplicated"] == {"1": [1, 2]}
