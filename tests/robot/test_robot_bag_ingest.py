@@ -127,3 +127,51 @@ def test_ingest_command_refuses_a_missing_bag_with_exit_2(tmp_path: Path) -> Non
     assert res.exit_code == 2, res.output
     assert len(res.output.strip().splitlines()) == 1 and "missing: bag not found" in res.output
     assert not out.exists()
+
+
+def test_two_robots_giving_one_object_different_ids_in_a_bag_make_one_instance(tmp_path: Path) -> None:
+    """Each robot's detector numbers its own tracks: the bag's ids are per-robot local.
+
+    The bag is recorded through the detector model (``oracle``: per-robot trackers, no
+    other error), so no id in it is shared by the two robots; ingest associates by 3-D
+    evidence, and every object both robots detected is one instance holding both robots'
+    tracks."""
+    from adapters.perception import PerceivedAdapter, PerceptionSpec
+    from adapters.robot.bag import BagRecorder
+    from adapters.robot.config import bridge_spec
+    from adapters.sim.adapter import SimAdapter
+    from adapters.sim.generate import generate_world
+    from adapters.sim.metrics import MATCH_MIN, match_world
+    from engine.runtime import run_mission
+
+    mission = _mission()
+    bag = tmp_path / "b"
+    rec = BagRecorder(PerceivedAdapter(SimAdapter(), PerceptionSpec(profile="oracle")), bridge_spec(mission), bag)
+    try:
+        run_mission(mission, rec, make_policy("corelnav"), build_gateway(mission.models), out=None, ticks=12)
+    finally:
+        rec.close()
+    local: dict[str, set[int]] = {"r0": set(), "r1": set()}
+    for tick in bag_ticks(bag, mission):
+        for e in tick:
+            if isinstance(e, FrameObserved):
+                local[e.robot] |= {d.id for d in e.detections}
+            elif isinstance(e, PanoramaCaptured):
+                local[e.robot] |= {d.id for v in e.views for d in v.detections}
+    assert local["r0"] and local["r1"] and local["r0"].isdisjoint(local["r1"]), "the bag's ids are per robot"
+
+    state = ingest_bag(bag, mission, tmp_path / "o.mcap").state
+    world = generate_world(mission.seed)
+    by_object: dict[int, list[int]] = {}
+    for iid, inst in sorted(state.instances.items()):
+        oid, ov = match_world(world, points=inst.points)
+        if oid is not None and ov >= MATCH_MIN:
+            by_object.setdefault(oid, []).append(iid)
+    shared = [iid for iid, inst in sorted(state.instances.items()) if inst.observers == {"r0", "r1"}]
+    assert len(shared) >= 3, "the robots start side by side: they see the same objects"
+    for iid in shared:
+        inst = state.instances[iid]
+        assert {r for r, _lid, _f, _l in inst.sources} == {"r0", "r1"}
+        oid, ov = match_world(world, points=inst.points)
+        assert oid is not None and ov >= MATCH_MIN
+        assert by_object[oid] == [iid], f"world object #{oid} is one instance, not {by_object[oid]}"
