@@ -3,6 +3,10 @@
     .venv/bin/python tools/robustness.py [--episodes 10] [--seed 100] [--methods corelnav,embedding,no-crossnode]
                                          [--profiles oracle,realistic,harsh] [--workers 2]
 
+``--episodes`` is one count for every profile, or per profile (``12,realistic=30``: 30
+at ``realistic``, 12 elsewhere), so the profile a claim rests on can have the episodes a
+confidence interval needs. The table says how many episodes each row has.
+
 For each profile it runs ``corelnav bench --noise PROFILE`` into a store of its own
 (``runs/robustness-PROFILE.db``, so a profile's rows never mix with another's) and
 writes ``runs/robustness-PROFILE.json``; then it prints one Markdown table: per profile
@@ -34,11 +38,31 @@ def _ci(d: dict[str, float] | None) -> str:
     return f" (Δ {d['diff']:+.3f} [{d['lo']:+.3f}, {d['hi']:+.3f}])"
 
 
-def run(profile: str, args: argparse.Namespace) -> dict[str, Any]:
+def episodes_for(spec: str, profiles: list[str]) -> dict[str, int]:
+    """``"12,realistic=30"`` -> {profile: episodes}; a bare number is every other profile's."""
+    default: int | None = None
+    out: dict[str, int] = {}
+    for part in (p.strip() for p in spec.split(",") if p.strip()):
+        name, eq, n = part.partition("=")
+        if not eq:
+            default = int(name)
+        elif name in profiles:
+            out[name] = int(n)
+        else:
+            raise SystemExit(f"--episodes: {name!r} is not one of the profiles {profiles}")
+    for p in profiles:
+        if p not in out:
+            if default is None:
+                raise SystemExit(f"--episodes: no count for {p!r}")
+            out[p] = default
+    return out
+
+
+def run(profile: str, episodes: int, args: argparse.Namespace) -> dict[str, Any]:
     out = ROOT / "runs" / f"robustness-{profile}.json"
     db = ROOT / "runs" / f"robustness-{profile}.db"
     out.parent.mkdir(parents=True, exist_ok=True)
-    cmd = [*CLI, "bench", "--suite", args.suite, "--methods", args.methods, "--episodes", str(args.episodes), "--seed", str(args.seed),
+    cmd = [*CLI, "bench", "--suite", args.suite, "--methods", args.methods, "--episodes", str(episodes), "--seed", str(args.seed),
            "--workers", str(args.workers), "--noise", profile, "--db", f"sqlite:///{db}", "--json", str(out),
            "--logs", str(ROOT / "runs" / f"robustness-{profile}")]
     if args.ticks:
@@ -50,17 +74,17 @@ def run(profile: str, args: argparse.Namespace) -> dict[str, Any]:
     return json.loads(out.read_text())["tables"]  # type: ignore[no-any-return]
 
 
-def table(results: dict[str, dict[str, Any]]) -> str:
+def table(results: dict[str, tuple[int, dict[str, Any]]]) -> str:
     lines = [
-        "| profile | method | SR | relational SR | verify precision | verify FPR | assoc precision | assoc recall |",
+        "| profile (episodes) | method | SR | relational SR | verify precision | verify FPR | assoc precision | assoc recall |",
         "| --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
-    for profile, t in results.items():
+    for profile, (n, t) in results.items():
         for m in t["methods"]:
             t2, q = t["table2"][m], t["quality"][m]
             v2, vq = t2.get("vs_ref") or {}, q.get("vs_ref") or {}
             lines.append(
-                f"| {profile} | {m} | {_fmt(t2['sr'])}{_ci(v2.get('sr'))} | {_fmt(t2['relational_sr'])}{_ci(v2.get('relational_sr'))} "
+                f"| {profile} ({n}) | {m} | {_fmt(t2['sr'])}{_ci(v2.get('sr'))} | {_fmt(t2['relational_sr'])}{_ci(v2.get('relational_sr'))} "
                 f"| {_fmt(q['verify_precision'])}{_ci(vq.get('verify_precision'))} | {_fmt(q['verify_fpr'])} "
                 f"| {_fmt(q['assoc_precision'])} | {_fmt(q['assoc_recall'])} |"
             )
@@ -72,13 +96,15 @@ def main() -> None:
     ap.add_argument("--suite", default="mixed")
     ap.add_argument("--methods", default="corelnav,embedding,no-crossnode")
     ap.add_argument("--profiles", default="oracle,realistic,harsh")
-    ap.add_argument("--episodes", type=int, default=10)
+    ap.add_argument("--episodes", default="10", help="N, or per profile: 12,realistic=30")
     ap.add_argument("--seed", type=int, default=100, help="not the README's bench seed (0)")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--ticks", type=int, default=None)
     ap.add_argument("--embedder", default=None)
     args = ap.parse_args()
-    results = {p: run(p, args) for p in args.profiles.split(",")}
+    profiles = args.profiles.split(",")
+    counts = episodes_for(args.episodes, profiles)
+    results = {p: (counts[p], run(p, counts[p], args)) for p in profiles}
     print(table(results))
 
 
