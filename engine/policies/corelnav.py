@@ -162,7 +162,7 @@ class CoRelNavPolicy:
     def _embeddings(self, em: _Emitter) -> bool:
         s = em.state
         pending = {t for r in s.models.pending.values() if r.kind == "embed_text" for t in r.payload.get("texts", ())}
-        missing = sorted({t for t in field_texts(s, self.config.field.context_radius_m) if t not in s.models.embeddings and t not in pending})
+        missing = sorted({t for t in field_texts(s, self.config.field.context_radius_m, self.config.field.context_max) if t not in s.models.embeddings and t not in pending})
         if not missing:
             return False
         reqs: list[Event] = [

@@ -61,12 +61,15 @@ def instance_xy(state: MissionState, inst_id: int) -> tuple[float, float]:
     return (c[0], c[1])
 
 
-def instance_descriptions(state: MissionState, radius: float = 2.0) -> dict[int, str]:
+def instance_descriptions(state: MissionState, radius: float = 2.0, most: int = 3) -> dict[int, str]:
     """``d_j`` for every instance: ``"<category> near <c1>, <c2>"`` (one pass, vectorized).
 
-    Nearby = other instances whose planar centre lies within ``radius`` m, ordered by
-    distance (ties by category), de-duplicated, own category excluded; just the category
-    when nothing is near.
+    Nearby = the ``most`` nearest other categories among instances whose planar centre
+    lies within ``radius`` m (by distance, ties by category; own category excluded), then
+    named in alphabetical order; just the category when nothing is near. Why canonical:
+    every distinct text is one embedding request, and under a noisy detector neighbours'
+    distances and labels shift every tick; a bounded, ordered set keeps the texts (and
+    the embedder's work) few without losing what is near.
     """
     ids = sorted(state.instances)
     if not ids:
@@ -79,18 +82,18 @@ def instance_descriptions(state: MissionState, radius: float = 2.0) -> dict[int,
         near = sorted((float(dist[i, k]), cats[k]) for k in np.flatnonzero(dist[i] <= radius) if k != i and cats[k] != cats[i])
         names: list[str] = []
         for _, cat in near:
-            if cat not in names:
+            if cat not in names and len(names) < most:
                 names.append(cat)
-        out[jid] = f"{cats[i]} near {', '.join(names)}" if names else cats[i]
+        out[jid] = f"{cats[i]} near {', '.join(sorted(names))}" if names else cats[i]
     return out
 
 
-def instance_description(state: MissionState, inst_id: int, radius: float = 2.0) -> str:
+def instance_description(state: MissionState, inst_id: int, radius: float = 2.0, most: int = 3) -> str:
     """``d_j`` of one instance (see :func:`instance_descriptions`)."""
-    return instance_descriptions(state, radius)[inst_id]
+    return instance_descriptions(state, radius, most)[inst_id]
 
 
-def field_texts(state: MissionState, radius: float = 2.0) -> list[str]:
+def field_texts(state: MissionState, radius: float = 2.0, most: int = 3) -> list[str]:
     """Every text whose embedding Eq. 2 and the proposal score need, de-duplicated in order.
 
     Order: open tasks' instructions ``q_tau`` and targets ``c_tar`` (task order), node
@@ -109,7 +112,7 @@ def field_texts(state: MissionState, radius: float = 2.0) -> list[str]:
         add(t.spec.target)
     for n in state.topology.nodes:
         add(n.text)
-    descriptions = instance_descriptions(state, radius)
+    descriptions = instance_descriptions(state, radius, most)
     for jid in sorted(descriptions):
         add(descriptions[jid])
     return out
@@ -124,7 +127,7 @@ def compatibility(state: MissionState, task: TaskLike, cfg: FieldConfig) -> dict
     e_tau = embedding(state, _spec(task).text)
     if e_tau is None:
         return {jid: 0.0 for jid in sorted(state.instances)}
-    descriptions = instance_descriptions(state, cfg.context_radius_m)
+    descriptions = instance_descriptions(state, cfg.context_radius_m, cfg.context_max)
     obj = {jid: cosine(e_tau, embedding(state, descriptions[jid])) for jid in sorted(state.instances)}
     best_node: dict[int, float] = {}
     for n in state.topology.nodes:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 
@@ -69,6 +70,16 @@ def test_instance_description_lists_nearby_categories() -> None:
     assert instance_description(s, 1, 2.0) == "bed near lamp"
     assert instance_description(s, 3, 2.0) == "sofa"
     assert instance_description(s, 1, 5.0) == "bed near lamp, sofa"
+
+
+def test_instance_description_is_canonical_the_nearest_few_named_alphabetically() -> None:
+    """Under a noisy detector neighbours shift every tick; every distinct ``d_j`` is one
+    embedding request, so the text names the ``most`` nearest categories in a fixed order."""
+    s = make_state()
+    s = replace(s, instances={**s.instances, 2: replace(s.instances[2], category="tv")})  # the near lamp is a tv now
+    assert instance_description(s, 1, 5.0) == "bed near sofa, tv"  # nearest first would read "tv, sofa"
+    assert instance_description(s, 1, 5.0, most=1) == "bed near tv"  # the nearest one only
+    assert instance_description(s, 1, 5.0, most=0) == "bed"
 
 
 def test_field_texts_cover_every_needed_embedding() -> None:
