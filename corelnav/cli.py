@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import logging
 import sys
+import time
 from collections import Counter
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -368,7 +369,7 @@ def _print_instances(stories: dict[str, Any]) -> None:
         tracks = "; ".join(f"{t['robot']} id {t['local_id']} (ticks {t['first_tick']}-{t['last_tick']})" for t in s["sources"])
         click.echo(f"      tracks: {tracks}")
         for w in s["why"]:
-            who = "merge" if w["robot"] == "engine" else f"{w['robot']} id {w['local_id']}"
+            who = "engine" if w["robot"] == "engine" else f"{w['robot']} id {w['local_id']}"
             click.echo(f"      @{w['tick']:>4} {who}: {w['how']}")
         if s["merged"]:
             click.echo(f"      merged from: {', '.join('#' + str(m) for m in s['merged'])}")
@@ -426,7 +427,9 @@ def replay(log: str, check: bool, as_json: bool, sets: tuple[str, ...], preset: 
     from engine.replay import replay as run_replay
     from engine.whatif import fork_info
 
+    t0 = time.perf_counter()
     events, report = _load_log(log)
+    decode_s = time.perf_counter() - t0
     if report.damage in ("newer", "unknown_type"):
         raise UserError(f"{log}: written by a newer corelnav ({report.error}); upgrade corelnav to replay it")
     start = events[0]
@@ -455,6 +458,9 @@ def replay(log: str, check: bool, as_json: bool, sets: tuple[str, ...], preset: 
         "damage": report.damage,
         "integrity": report.integrity,
         "fork": {"parent_digest": fork["parent_digest"], "from_tick": fork["from_tick"]} if fork else None,
+        # where the time went (wall seconds): reading and decoding the log, folding it
+        # through the reducers, and the policy re-deciding every round (--check)
+        "time_s": {"decode": round(decode_s, 3), "fold": round(result.fold_s, 3), "policy": round(result.policy_s, 3)},
     }
     if as_json:
         click.echo(json.dumps(info, sort_keys=True, default=str))
@@ -473,6 +479,8 @@ def replay(log: str, check: bool, as_json: bool, sets: tuple[str, ...], preset: 
                 click.echo(f"  DIVERGENCE at tick {d.tick}, event seq {d.seq} ({d.event})")
                 click.echo(f"    recorded: {_clip(d.expected)}")
                 click.echo(f"    now:      {_clip(d.actual)}")
+        ts = info["time_s"]
+        click.echo(f"  time: decode {ts['decode']:.2f} s, fold {ts['fold']:.2f} s" + (f", policy {ts['policy']:.2f} s" if check else ""))
     # exit 1: the check failed — a divergence, or a log that cannot be vouched for (cut,
     # corrupt, events missing, duplicated or out of order)
     if check and (result.divergence is not None or not report.intact):

@@ -24,7 +24,10 @@ approach pose.
 Defaults: the band is ``0.3..0.6`` m and ``arrive_m`` 0.25 m, so that a robot that
 arrives is within ~0.85 m of the target's footprint (the simulator's success test is
 1.0 m from the true footprint with a line of sight); poses with a line of sight to
-the target centre (no occupied cell outside the footprints) are preferred.
+the target centre (no occupied cell outside the footprints) are preferred, and among
+them, for a target whose detections were all made from one side
+(``InstanceRecord.seen_side``: a mirror on a wall, a sofa against one), poses on that
+side: without it a robot closed on a mirror from the next room, the wall between.
 
 A target on a carrier (a pillow on a bed) is judged by its own footprint: the band cells
 within ``SUCCESS_M - arrive_m`` (less two cells) of the target; else the traversable
@@ -173,6 +176,13 @@ def approach_set(state: MissionState, target_id: int, trav: np.ndarray, cfg: Tar
     los = ~(sub[prow, pcol] & ~foot[prow, pcol]).any(axis=1)
     if los.any():
         rr, cc, xs, ys = rr[los], cc[los], xs[los], ys[los]
+    # ... and on the side it was seen from: a wall-mounted target's footprint takes in the
+    # wall, so the ray test above passes from the next room too
+    side = state.instances[target_id].seen_side
+    if side is not None:
+        front = (xs - tx) * side[0] + (ys - ty) * side[1] > 0.0
+        if front.any():
+            rr, cc, xs, ys = rr[front], cc[front], xs[front], ys[front]
     ang = np.arctan2(ys - ty, xs - tx)
     sector = np.floor((ang + math.pi) / (2 * math.pi) * cfg.samples).astype(np.int64) % cfg.samples
     mid = 0.5 * (cfg.approach_min_m + cfg.approach_max_m)
@@ -355,6 +365,19 @@ def target_gap(state: MissionState, robot: RobotState, instance: int) -> float:
     return math.hypot(dx, dy)
 
 
+def on_seen_side(state: MissionState, robot: RobotState, instance: int) -> bool:
+    """The robot stands on the side ``instance`` was seen from (always, when it has none).
+
+    Near is not enough: 0.7 m from a mirror, through the wall it hangs on, is not a view
+    of the mirror."""
+    inst = state.instances[instance]
+    side = inst.seen_side
+    if side is None:
+        return True
+    cx, cy = inst.center[:2]
+    return (robot.pose.x - cx) * side[0] + (robot.pose.y - cy) * side[1] > 0.0
+
+
 def _reach(state: MissionState, cfg: PolicyConfig) -> float:
     res = state.occupancy.resolution if state.occupancy is not None else 0.075
     return SUCCESS_M - 2.0 * res
@@ -388,7 +411,8 @@ def arrivals(state: MissionState, cfg: PolicyConfig) -> list[TaskClosed]:
     """``TaskClosed`` when the assigned robot stands within the success distance of its target.
 
     That is: within ``arrive_m`` of the approach pose with the target's observed footprint
-    inside ``SUCCESS_M`` (less two cells), or anywhere near the approach once that holds
+    inside ``SUCCESS_M`` (less two cells) and the robot on the side the target was seen
+    from (:func:`on_seen_side`), or anywhere near the approach once that holds
     after final steps (:func:`final_steps`), or at the approach pose when no step toward
     the target is possible (the closest the robot can get).
     """
@@ -399,7 +423,7 @@ def arrivals(state: MissionState, cfg: PolicyConfig) -> list[TaskClosed]:
             continue
         r = state.robot(t.robot)
         at_approach = math.hypot(r.pose.x - t.approach.x, r.pose.y - t.approach.y) <= cfg.target.arrive_m
-        close_enough = t.instance in state.instances and target_gap(state, r, t.instance) <= reach
+        close_enough = t.instance in state.instances and target_gap(state, r, t.instance) <= reach and on_seen_side(state, r, t.instance)
         if (close_enough and (at_approach or _near_approach(r, t.approach, cfg))) or (
             at_approach and (t.instance not in state.instances or _step_toward(state, cfg, r, t.instance) is None)
         ):

@@ -40,6 +40,7 @@ instance keeps what it absorbed (``sources``, ``merged``) and why (``why``), whi
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
@@ -120,6 +121,20 @@ def _depth_inliers(depth_m: np.ndarray, rules: FoldRules) -> np.ndarray:
     mad = float(np.median(np.abs(depth_m - med)))
     band = max(rules.assoc_depth_band_m, 3.0 * 1.4826 * mad)
     return np.abs(depth_m - med) <= band
+
+
+def _look(points: np.ndarray, pose: Pose) -> tuple[float, float, int]:
+    """The planar unit vector from a detection's centroid to the camera (one view of ``seen_from``)."""
+    cx, cy = float(points[:, 0].mean()), float(points[:, 1].mean())
+    dx, dy = pose.x - cx, pose.y - cy
+    d = math.hypot(dx, dy)
+    if d < 1e-6:
+        return (0.0, 0.0, 0)
+    return (round(dx / d, 6), round(dy / d, 6), 1)
+
+
+def _add_look(a: tuple[float, float, int], b: tuple[float, float, int]) -> tuple[float, float, int]:
+    return (round(a[0] + b[0], 6), round(a[1] + b[1], 6), a[2] + b[2])
 
 
 def _vote_winner(votes: dict[str, float]) -> str:
@@ -208,6 +223,7 @@ def associate(
     for _first, _label, lid, count, det, keys in views:
         new_pts = keys_to_points(keys, voxel)
         box = surface_bounds(new_pts, voxel)
+        look = _look(new_pts, pose)
         track = new_tracks.get((robot, lid))
         tracked = track[0] if track is not None and tick - track[1] <= rules.assoc_track_ticks else None
         best: tuple[float, int] | None = None
@@ -242,6 +258,7 @@ def associate(
                 sources=((robot, lid, tick, tick),),
                 why=((tick, robot, lid, "new"),),
                 keys=frozen_array(keys),
+                seen_from=look,
             )
             cache[gid] = keys
         else:
@@ -268,6 +285,7 @@ def associate(
                 sources=tuple(sorted((r, li, f, la) for (r, li), (f, la) in srcs.items())),
                 why=_add_why(old, (tick, robot, lid, how)) if fresh_track else old.why,
                 keys=frozen_array(merged_keys),
+                seen_from=_add_look(old.seen_from, look),
             )
             cache[gid] = merged_keys
         out[gid] = rec
@@ -376,6 +394,7 @@ def _absorb(a: InstanceRecord, b: InstanceRecord, keys: np.ndarray, voxel: float
         merged=tuple(sorted({*a.merged, b.id, *b.merged})),
         why=_add_why(a, (tick, "engine", b.id, f"merged #{b.id}: overlap {ov:.2f}")),
         keys=frozen_array(keys),
+        seen_from=_add_look(a.seen_from, b.seen_from),
     )
 
 

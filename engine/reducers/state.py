@@ -89,6 +89,10 @@ class OccupancyMap:
         return (r0, r1, c0, c1)
 
 
+#: an object this thin in plan (m) has a front and a back (``InstanceRecord.seen_side``)
+THIN_M = 0.25
+
+
 @dataclass(frozen=True)
 class InstanceRecord:
     """One instance ``iota_j`` of ``I_t``: the engine's id, category, geometry, history.
@@ -121,6 +125,38 @@ class InstanceRecord:
     why: tuple[tuple[int, str, int, str], ...] = ()
     #: sorted int64 voxel keys of ``points`` (association's overlap test; None: derive)
     keys: np.ndarray | None = None
+    #: where it was seen from: the sum over detections of the planar unit vector from the
+    #: detection's centroid to the camera, and the number of detections summed. A
+    #: wall-mounted mirror is only ever seen from its room; approach poses and arrivals
+    #: keep to that side (``seen_side``)
+    seen_from: tuple[float, float, int] = (0.0, 0.0, 0)
+
+    @property
+    def seen_side(self) -> tuple[float, float] | None:
+        """The outward normal of a flat object's seen face, when it has one.
+
+        For an object thin in plan (a mirror, a picture, a tv on a wall: the smaller
+        planar extent at most ``THIN_M`` and half the larger) whose views agree on a side
+        (mean viewing direction at least 0.5 long, and at least 0.2 along the thin axis):
+        the unit axis vector across its thin extent, pointing to where it was seen from.
+        ``None`` otherwise: a bulky object can be seen from around it.
+        """
+        sx, sy, n = self.seen_from
+        if n == 0:
+            return None
+        mx, my = sx / n, sy / n
+        if math.hypot(mx, my) < 0.5:
+            return None
+        b = self.bbox
+        ex, ey = b[3] - b[0], b[4] - b[1]
+        thin, wide = min(ex, ey), max(ex, ey)
+        if thin > THIN_M or thin > 0.5 * wide:
+            return None
+        along = mx if ex < ey else my
+        if abs(along) < 0.2:
+            return None
+        sign = 1.0 if along > 0 else -1.0
+        return (sign, 0.0) if ex < ey else (0.0, sign)
 
     def __post_init__(self) -> None:
         if self.bounds is None:

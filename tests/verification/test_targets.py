@@ -180,3 +180,62 @@ def test_a_dead_end_beside_the_pillow_does_not_hide_a_reachable_pose_within_reac
     (e,) = assign_targets(s, PolicyConfig())
     assert e.approach.x > 0.675 and 2.625 < e.approach.y < 3.0  # in the gap, past the post
     assert _gap(e.approach, s.instances[7].bbox) < 0.6
+
+
+MIRROR = TaskSpec(id="t2", text="find a mirror", target="mirror")
+
+
+def _wall_with_mirror(seen_from: tuple[float, float, int]) -> MissionState:
+    """Two rooms split by a one-cell wall at x = 4.0; a mirror hangs on its west face,
+    its footprint (the wall's own cells) reached by the ray test from either room."""
+    occ = room_map()
+    g = np.array(occ.grid)
+    g[:, 40] = OCCUPIED
+    occ = replace(occ, grid=frozen_array(g))
+    mirror = replace(inst(7, "mirror", (4.0, 3.5, 1.0, 4.09, 4.5, 1.6)), seen_from=seen_from)
+    s = make_state([MIRROR], [mirror], [], robots=[("r0", 1.0, 4.0)], occ=occ)
+    return verified(s, "t2", 7)
+
+
+def test_a_wall_mounted_target_is_approached_from_the_side_it_was_seen_from() -> None:
+    """Every detection of the mirror was made from the west room (``seen_from`` points
+    west): its approach poses are there, never behind the wall it hangs on."""
+    cfg = PolicyConfig()
+    west = _wall_with_mirror((-3.0, 0.1, 3))
+    assert west.occupancy is not None
+    trav = traversable(west.occupancy, cfg.planning.clearance_min_m)
+    a = approach_set(west, 7, trav, cfg.target)
+    assert a.poses and all(p.x < 4.0 for p in a.poses)
+    # without the evidence of where it was seen from, the next room's poses pass the ray
+    # test too (the footprint takes in the wall): the rule is what keeps them out
+    blind = approach_set(_wall_with_mirror((0.0, 0.0, 0)), 7, trav, cfg.target)
+    assert any(p.x > 4.0 for p in blind.poses)
+
+
+def test_only_a_flat_object_seen_from_one_side_has_a_side() -> None:
+    """``seen_side`` is the normal of a flat object's seen face; a bulky one has none."""
+    mirror = inst(1, "mirror", (4.0, 3.5, 1.0, 4.09, 4.5, 1.6))  # thin across x
+    assert replace(mirror, seen_from=(-2.4, 1.2, 3)).seen_side == (-1.0, 0.0)  # seen from the west, obliquely
+    assert replace(mirror, seen_from=(0.2, 0.0, 2)).seen_side is None  # east, then west: no agreement
+    assert replace(mirror, seen_from=(0.3, 2.9, 3)).seen_side is None  # edge-on: nothing across the thin axis
+    assert mirror.seen_side is None  # never seen
+    sofa = inst(2, "sofa", (0.0, 0.0, 0.0, 2.0, 0.9, 0.8))
+    assert replace(sofa, seen_from=(0.0, -3.0, 3)).seen_side is None  # bulky: it can be seen from around it
+
+
+def test_a_robot_behind_the_wall_a_target_hangs_on_does_not_close_there() -> None:
+    """Within reach of the mirror and near its approach pose, but in the next room: not
+    an arrival (a held-out run closed 0.70 m from a mirror through its wall). At the
+    approach pose, on the side the mirror was seen from, it closes."""
+    cfg = PolicyConfig()
+    s = _wall_with_mirror((-3.0, 0.1, 3))
+    approach = Waypoint(x=3.7, y=4.0, yaw=0.0)
+    s = s.with_task(replace(s.task("t2"), status="assigned", robot="r0", approach=approach))
+    behind = s.with_robot(replace(s.robot("r0"), pose=Pose(x=4.3, y=4.0)))  # 0.6 m from the approach pose
+    assert arrivals(behind, cfg) == []
+    seen = _wall_with_mirror((0.0, 0.0, 0))  # without knowing the side, it would have closed
+    seen = seen.with_task(replace(seen.task("t2"), status="assigned", robot="r0", approach=approach))
+    assert len(arrivals(seen.with_robot(replace(seen.robot("r0"), pose=Pose(x=4.3, y=4.0))), cfg)) == 1
+    there = s.with_robot(replace(s.robot("r0"), pose=Pose(x=3.75, y=4.0)))
+    (closed,) = arrivals(there, cfg)
+    assert closed.task == "t2" and closed.instance == 7
