@@ -10,6 +10,7 @@ folded, so replay never calls a model: ``ModelResponded`` events come from the l
 from __future__ import annotations
 
 import hashlib
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -43,6 +44,10 @@ class ReplayResult:
     decisions_checked: int
     state: MissionState
     tick_hashes: list[str] = field(default_factory=list)
+    #: wall seconds spent folding events (reducers and digest) and in the policy's
+    #: ``decide`` (the check); not part of any digest
+    fold_s: float = 0.0
+    policy_s: float = 0.0
 
 
 def _short(e: Event | None) -> Any:
@@ -101,7 +106,9 @@ def replay(
     hashes: list[str] = []
     current_tick = 0
     forked = parent_policy is None
+    fold_s = policy_s = 0.0
     for i, e in enumerate(events):
+        t0 = time.perf_counter()
         if until_tick is not None and e.tick > until_tick:
             break
         if keep_tick_hashes and e.tick > current_tick:
@@ -114,13 +121,16 @@ def replay(
         if not forked and i == 0 and parent_policy is not None:
             state = with_policy_rules(state, parent_policy.config.model_dump(mode="json"))
         e.digest_into(h)
+        fold_s += time.perf_counter() - t0
         if on_event is not None:
             on_event(state, e)
         if policy is None or divergence is not None or not isinstance(e, PolicyInvoked):
             continue
         recorded = _recorded_batch(events, i + 1)
         decider = parent_policy if (parent_policy is not None and e.tick < fork_tick) else policy
+        t1 = time.perf_counter()
         expected = list(decider.decide(state).events)
+        policy_s += time.perf_counter() - t1
         checked += 1
         for k in range(max(len(recorded), len(expected))):
             rec = recorded[k] if k < len(recorded) else None
@@ -138,4 +148,5 @@ def replay(
             break
     if keep_tick_hashes:
         hashes.append(state_hash(state))
-    return ReplayResult(digest=h.hexdigest(), divergence=divergence, decisions_checked=checked, state=state, tick_hashes=hashes)
+    return ReplayResult(digest=h.hexdigest(), divergence=divergence, decisions_checked=checked, state=state, tick_hashes=hashes,
+                        fold_s=fold_s, policy_s=policy_s)

@@ -56,6 +56,17 @@ def test_replay_check_json_reports_no_divergence(run_log: Path) -> None:
     assert info["digest"] == json.loads(CliRunner().invoke(main, ["inspect", str(run_log), "--json"]).output)["digest"]
 
 
+def test_replay_reports_where_its_time_went(run_log: Path) -> None:
+    """Decode, fold and policy seconds (issue 12): the policy part is zero without --check."""
+    checked = json.loads(CliRunner().invoke(main, ["replay", str(run_log), "--check", "--json"]).output)["time_s"]
+    assert set(checked) == {"decode", "fold", "policy"}
+    assert checked["decode"] > 0.0 and checked["fold"] > 0.0 and checked["policy"] > 0.0
+    folded = json.loads(CliRunner().invoke(main, ["replay", str(run_log), "--json"]).output)["time_s"]
+    assert folded["policy"] == 0.0
+    text = CliRunner().invoke(main, ["replay", str(run_log), "--check"]).output
+    assert "time: decode " in text and ", policy " in text
+
+
 def test_replay_with_an_altered_setting_exits_1_and_names_the_decision(run_log: Path) -> None:
     res = CliRunner().invoke(main, ["replay", str(run_log), "--check", "--json", "--set", "planning.node_spacing_m=0.5"])
     assert res.exit_code == 1

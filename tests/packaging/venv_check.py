@@ -96,10 +96,12 @@ def check(venv: Path, logs: list[Path], expect_from_here: bool) -> dict[str, obj
     for log in logs:
         for args in (["inspect", str(log), "--json"], ["replay", str(log), "--check", "--json"]):
             out = json.loads(_ok(_run([cli, *args], cwd=str(venv.parent)), "corelnav " + " ".join(args)))
+            out.pop("time_s", None)  # wall seconds: the one field two runs never share
             if args[0] == "replay" and out["divergence"] is not None:
                 raise CheckError(f"replay --check of {log} diverged in the base install: {out['divergence']}")
             if here is not None:
                 ref = json.loads(_ok(_run([here, *args], cwd=str(venv.parent)), "(everything installed) corelnav " + " ".join(args)))
+                ref.pop("time_s", None)
                 if out != ref:
                     diff = sorted(k for k in set(out) | set(ref) if out.get(k) != ref.get(k))
                     raise CheckError(f"corelnav {' '.join(args)}: the base install differs from the full one in {diff}")
