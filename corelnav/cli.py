@@ -276,7 +276,7 @@ def log_summary(path: str, instances: bool = False) -> dict[str, Any]:
     a task's timeline names, what it is made of and why (association provenance)."""
     from engine.diff import task_timeline
     from engine.events.log import log_digest
-    from engine.events.types import MissionEnded, MissionStarted
+    from engine.events.types import MissionEnded, MissionStarted, ObservationRejected
     from engine.reducers import fold
     from engine.runtime import engine_outcome
 
@@ -295,6 +295,13 @@ def log_summary(path: str, instances: bool = False) -> dict[str, Any]:
 
             outcome["score"] = score(mission, events, state=state)
     counts = Counter(type(e).__name__ for e in events)
+    rejected: dict[str, dict[str, Any]] = {}
+    for e in events:
+        if isinstance(e, ObservationRejected):
+            r = rejected.setdefault(e.robot, {"count": 0, "first": None})
+            r["count"] += 1
+            if r["first"] is None:
+                r["first"] = {"tick": e.tick, "stream": e.stream, "reason": e.reason, "where": e.where}
     timelines = task_timeline(events, outcome.get("score") if isinstance(outcome.get("score"), dict) else None)
     return {
         "log": path,
@@ -314,6 +321,8 @@ def log_summary(path: str, instances: bool = False) -> dict[str, Any]:
         "damage": report.damage,
         "integrity": report.integrity,
         "event_types": dict(sorted(counts.items())),
+        # messages the adapter refused, per robot: how many, and the first one's reason
+        "rejected_observations": dict(sorted(rejected.items())),
         "timelines": timelines,
         **({"instances": _stories(state, timelines)} if state is not None and instances else {}),
     }
@@ -336,6 +345,10 @@ def inspect(log: str, as_json: bool, timeline: bool) -> None:
         click.echo(f"  truncated ({info['damage']}): recovered {info['recovered_events']} events, {info['bytes_discarded']} bytes lost")
     for problem in info["integrity"]:
         click.echo(f"  integrity: {problem}")
+    for robot, r in info["rejected_observations"].items():
+        f = r["first"]
+        where = f" ({f['where']})" if f["where"] else ""
+        click.echo(f"  {robot}: {r['count']} message(s) refused; first at tick {f['tick']}{where}: {f['reason']}")
     _print_outcome(info["outcome"])
     click.echo(f"  digest: {info['digest']}")
     if timeline:

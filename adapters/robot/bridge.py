@@ -238,15 +238,18 @@ class RobotAdapter:
 
     def _callback(self, robot: str, stream: str, msgtype: str) -> Callable[[Any], None]:
         def on_sample(sample: Any) -> None:
+            where = str(sample.key_expr)
             try:
                 msg = rm.decode(sample.payload.to_bytes(), msgtype)
             except Exception as e:  # noqa: BLE001 - a bad sample must not kill the session
-                log.warning("robot %s: undecodable %s sample on %s: %s", robot, msgtype, sample.key_expr, e)
+                with self._lock:
+                    if self.asm is not None:  # recorded with the next tick, like any refusal
+                        self.asm.refuse(robot, stream, f"cannot decode {msgtype} ({type(e).__name__})", where)
                 return
             att = parse_attachment(sample.attachment.to_bytes() if sample.attachment is not None else None)
             with self._lock:
                 if self.asm is not None:
-                    self.asm.on_message(robot, stream, msg, self._clock(), att[0] if att else None)
+                    self.asm.on_message(robot, stream, msg, self._clock(), att[0] if att else None, where=where)
                 self._lock.notify_all()
 
         return on_sample

@@ -8,7 +8,10 @@ are cut by the live rule on the bag's clock: a tick ends when every active robot
 fresh synchronized frame, or ``tick_period_s`` of bag time has passed. Each tick gives
 the same ``PanoramaCaptured`` / ``ActionExecuted`` / ``FrameObserved`` (and
 ``RobotStatusChanged`` for robots silent past ``fault_timeout_s`` of bag time) events
-(:class:`~adapters.robot.sync.TickBuilder`).
+(:class:`~adapters.robot.sync.TickBuilder`). A message the assembler refuses (a
+detection naming an id absent from its mask, a category outside the vocabulary, a NaN
+score, an image of the wrong size, bytes that do not decode) becomes an
+``ObservationRejected`` naming the topic and the message's index, and ingest goes on.
 
 ``load_bag(bag_path, mission)`` checks the bag (it exists, has the mission's topics and
 at least one synchronized frame of a mission robot; else :class:`BagError` /
@@ -73,14 +76,22 @@ def bag_ticks(bag_path: str | Path, mission: Mission) -> Iterator[list[Event]]:
         t_start: float | None = None
         frames: dict[str, Observation] = {}
         pans: dict[str, PanoramaCaptured] = {}
+        index: dict[str, int] = {}  # per topic, the message's index in the bag (from 0)
         for conn, t_ns, data in reader.messages(connections=conns):
+            k = index[conn.topic] = index.get(conn.topic, -1) + 1
             now = t_ns / 1e9
             if t_start is None:
                 t_start = now
             robot, stream, typ = topics[conn.topic]
             if conn.msgtype != typ:
                 raise BagError(f"{bag_path}: topic {conn.topic} has type {conn.msgtype}, expected {typ}")
-            asm.on_message(robot, stream, rm.decode(data, typ), now)
+            where = f"{conn.topic} message #{k}"
+            try:
+                msg = rm.decode(data, typ)
+            except Exception as e:  # a message rosbags cannot deserialize: refused, named
+                asm.refuse(robot, stream, f"cannot decode {typ} ({type(e).__name__})", where)
+                continue
+            asm.on_message(robot, stream, msg, now, where=where)
             active = [r for r in robots if tb.state[r].status == "active"]
             for r in robots:
                 if r not in frames:

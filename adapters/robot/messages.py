@@ -351,23 +351,48 @@ class Detections:
         return tuple(Detection(id=i, category=c, score=self.scores.get(i, 1.0)) for i, c in sorted(self.categories.items()))
 
 
-def _score_of(v: Any) -> float:
-    """A message score as a probability: clipped to [0, 1]; NaN or infinite reads 0."""
-    s = float(v)
-    return min(1.0, max(0.0, s)) if math.isfinite(s) else 0.0
-
-
 def detections_of(msg: Any) -> Detections:
+    """A decoded ``InstanceDetections``, or :class:`MessageError` naming what is wrong.
+
+    Refused (the whole message: a detector that says something impossible is not trusted
+    for the rest of its frame): a mask that is not 16UC1, ids and categories (and scores,
+    when given) of different lengths, an id outside 1..65535 or listed twice, a category
+    outside the vocabulary, a score that is NaN, infinite or outside [0, 1], and an id
+    with no pixel in the mask. Pixels whose id the message does not list, or lists with an
+    empty category, are background.
+    """
+    from engine.vocabulary import CATEGORIES
+
     mask = _pixels(msg.mask, np.dtype(np.uint16), 1) if str(msg.mask.encoding).upper() in ("16UC1", "MONO16") else None
     if mask is None:
         raise MessageError(f"detections: mask encoding {msg.mask.encoding!r}, expected 16UC1")
     ids = [int(i) for i in np.asarray(msg.ids).reshape(-1)]
-    cats = {i: str(c) for i, c in zip(ids, list(msg.categories), strict=False) if i != 0 and str(c)}
-    # pixels of ids without a category are background: the engine needs a category per id
-    unknown = np.isin(mask, np.array(sorted(cats), np.uint16), invert=True) & (mask != 0)
+    cats = [str(c) for c in list(msg.categories)]
+    if len(cats) != len(ids):
+        raise MessageError(f"detections: {len(ids)} ids but {len(cats)} categories")
+    raw = list(np.asarray(msg.scores, np.float64).reshape(-1))
+    if raw and len(raw) != len(ids):
+        raise MessageError(f"detections: {len(ids)} ids but {len(raw)} scores")
+    present = {int(i) for i in np.unique(mask) if i != 0}
+    categories: dict[int, str] = {}
+    scores: dict[int, float] = {}
+    for k, (i, c) in enumerate(zip(ids, cats, strict=True)):
+        if not 1 <= i <= 65535:
+            raise MessageError(f"detections: id {i} is outside 1..65535")
+        if i in categories:
+            raise MessageError(f"detections: id {i} is listed twice")
+        if not c:
+            continue  # an id without a category: its pixels are background
+        if c not in CATEGORIES:
+            raise MessageError(f"detections: category {c!r} of id {i} is not in the vocabulary")
+        if i not in present:
+            raise MessageError(f"detections: id {i} ({c}) has no pixel in the mask")
+        sc = float(raw[k]) if raw else 1.0
+        if not (math.isfinite(sc) and 0.0 <= sc <= 1.0):
+            raise MessageError(f"detections: score {sc!r} of id {i} is not a probability in [0, 1]")
+        categories[i], scores[i] = c, sc
+    # pixels of ids the message does not list are background: the engine needs a category per id
+    unknown = np.isin(mask, np.array(sorted(categories), np.uint16), invert=True) & (mask != 0)
     if unknown.any():
         mask = np.where(unknown, np.uint16(0), mask).astype(np.uint16)
-    present = {int(i) for i in np.unique(mask) if i != 0}
-    raw = list(np.asarray(msg.scores).reshape(-1)) if len(msg.scores) == len(ids) else [1.0] * len(ids)
-    scores = {i: _score_of(s) for i, s in zip(ids, raw, strict=True) if i in cats and i in present}
-    return Detections(stamp_of(msg.header), mask, {i: c for i, c in sorted(cats.items()) if i in present}, scores)
+    return Detections(stamp_of(msg.header), mask, dict(sorted(categories.items())), scores)

@@ -41,6 +41,7 @@ from engine.events.types import (
     ActionExecuted,
     Detection,
     FrameObserved,
+    ObservationRejected,
     PanoramaCaptured,
     PanoramaView,
     RobotStatusChanged,
@@ -143,6 +144,8 @@ class _Stream:
     last_seq: dict[str, int] = field(default_factory=dict)
     gaps: int = 0
     dropped: int = 0
+    #: refused messages not yet reported: (stream, reason, where)
+    rejected: list[tuple[str, str, str | None]] = field(default_factory=list)
 
 
 class TeamAssembler:
@@ -163,7 +166,10 @@ class TeamAssembler:
         self.streams = {r.id: _Stream(r) for r in spec.robots}
 
     # -- input
-    def on_message(self, robot: str, stream: str, msg: Any, now: float, seq: int | None = None) -> None:
+    def on_message(self, robot: str, stream: str, msg: Any, now: float, seq: int | None = None,
+                   where: str | None = None) -> None:
+        """Take one decoded message; a bad one is refused (counted, and reported by the
+        next tick as an ``ObservationRejected`` naming ``where`` it came from)."""
         st = self.streams[robot]
         st.last_rx = now
         if seq is not None:
@@ -175,8 +181,22 @@ class TeamAssembler:
         try:
             self._on(st, stream, msg, now)
         except rm.MessageError as e:
-            st.dropped += 1
-            log.warning("robot %s: %s dropped: %s", robot, stream, e)
+            self._reject(st, stream, str(e), where)
+
+    def _reject(self, st: _Stream, stream: str, reason: str, where: str | None = None) -> None:
+        st.dropped += 1
+        st.rejected.append((stream, reason, where))
+        log.warning("robot %s: %s refused%s: %s", st.link.id, stream, f" ({where})" if where else "", reason)
+
+    def refuse(self, robot: str, stream: str, reason: str, where: str | None = None) -> None:
+        """Refuse a message the caller could not even decode."""
+        self._reject(self.streams[robot], stream, reason, where)
+
+    def rejections(self, robot: str) -> list[tuple[str, str, str | None]]:
+        """The robot's refused messages since the last call (and forgets them)."""
+        st = self.streams[robot]
+        out, st.rejected = st.rejected, []
+        return out
 
     def _camera(self, st: _Stream, msg: Any) -> CameraIntrinsics:
         h, pitch = self._mount[st.link.id]
@@ -250,15 +270,16 @@ class TeamAssembler:
         assert cam is not None and part.depth is not None
         h, w = part.depth.shape
         if (cam.height, cam.width) != (h, w):
-            st.dropped += 1
-            log.warning("robot %s: depth %dx%d does not match camera_info %dx%d", st.link.id, w, h, cam.width, cam.height)
+            self._reject(st, "depth", f"depth {w}x{h} does not match camera_info {cam.width}x{cam.height}")
             return None
         mask = part.det.mask if part.det is not None else np.zeros((h, w), np.uint16)
         dets = part.det.detections() if part.det is not None else ()
         rgb = part.rgb
-        if mask.shape != (h, w) or (rgb is not None and rgb.shape != (h, w, 3)):
-            st.dropped += 1
-            log.warning("robot %s: rgb/detections size does not match depth %dx%d", st.link.id, w, h)
+        if mask.shape != (h, w):
+            self._reject(st, "detections", f"detections: mask {mask.shape[1]}x{mask.shape[0]} does not match depth {w}x{h}")
+            return None
+        if rgb is not None and rgb.shape != (h, w, 3):
+            self._reject(st, "rgb", f"rgb {rgb.shape[1]}x{rgb.shape[0]} does not match depth {w}x{h}")
             return None
         return Observation(st.link.id, stamp, pose, cam, part.depth, mask, dets, rgb, part.rx)
 
@@ -371,6 +392,9 @@ class TickBuilder:
             rs = self.state[r]
             src = f"robot:{r}"
             obs = frames.get(r)
+            for stream, reason, where in self.asm.rejections(r):
+                out.append(ObservationRejected(robot=r, stream=stream, reason=reason, where=where, tick=tick, source=src,
+                                               stamp_ns=obs.stamp_ns if obs else rs.last_stamp))
             if r in status:
                 st, why = status[r]
                 out.append(RobotStatusChanged(robot=r, status=st, reason=why, tick=tick, source=src,

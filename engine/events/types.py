@@ -4,7 +4,7 @@ Grouped by where they come from:
 
 * mission lifecycle (engine): ``MissionStarted``, ``MissionEnded``
 * observations (adapters): ``FrameObserved``, ``PanoramaCaptured``, ``ActionExecuted``,
-  ``RobotStatusChanged``, ``OperatorInstructed``
+  ``RobotStatusChanged``, ``OperatorInstructed``, ``ObservationRejected``
 * model traffic (gateway): ``ModelRequested`` (a decision), ``ModelResponded``
 * decisions (policies): ``PolicyInvoked``, ``TasksRegistered``, ``GoalsAssigned``,
   ``CandidateProposed``, ``VerificationJudged``, ``TargetAssigned``, ``TaskClosed``,
@@ -222,6 +222,22 @@ class RobotStatusChanged(Event):
     reason: str = ""
 
 
+class ObservationRejected(Event):
+    """A robot's message the adapter refused, and why (the mission goes on without it).
+
+    ``stream`` is the robot's input (``detections``, ``depth``, ``pose``, …), ``reason``
+    one line naming what is wrong ("detections: category 'spaceship' of id 4 is not in
+    the vocabulary"), ``where`` where it came from when known (a bag's topic and message
+    index: ``/r0/detections message #17``). The reducer counts them per robot.
+    """
+
+    type: Literal["ObservationRejected"] = "ObservationRejected"
+    robot: str
+    stream: str
+    reason: str
+    where: str | None = None
+
+
 class OperatorInstructed(Event):
     type: Literal["OperatorInstructed"] = "OperatorInstructed"
     text: str
@@ -386,6 +402,7 @@ EVENT_TYPES: tuple[type[Event], ...] = (
     ActionExecuted,
     RobotStatusChanged,
     OperatorInstructed,
+    ObservationRejected,
     ModelRequested,
     ModelResponded,
     PolicyInvoked,
@@ -408,6 +425,7 @@ AnyEvent = Annotated[
     | ActionExecuted
     | RobotStatusChanged
     | OperatorInstructed
+    | ObservationRejected
     | ModelRequested
     | ModelResponded
     | PolicyInvoked

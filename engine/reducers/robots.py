@@ -11,6 +11,7 @@ from engine.events.types import (
     CommandIssued,
     FrameObserved,
     GoalsAssigned,
+    ObservationRejected,
     RobotStatusChanged,
 )
 from engine.reducers.association import fold_view, merge_due, merge_now
@@ -55,6 +56,15 @@ def on_action(state: MissionState, e: ActionExecuted) -> MissionState:
             bumps=robot.bumps + 1 if e.collided else 0,
         )
     )
+
+
+def on_rejected(state: MissionState, e: ObservationRejected) -> MissionState:
+    """Count the robot's refused messages (nothing else changes: the frame never came)."""
+    try:
+        robot = state.robot(e.robot)
+    except KeyError:
+        return state
+    return state.with_robot(replace(robot, rejected=robot.rejected + 1))
 
 
 def on_status(state: MissionState, e: RobotStatusChanged) -> MissionState:

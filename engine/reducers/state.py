@@ -277,6 +277,8 @@ class RobotState:
     reached: tuple[tuple[float, float], ...] = ()
     #: consecutive primitives that collided (0 after any action that did not)
     bumps: int = 0
+    #: messages of this robot its adapter refused (``ObservationRejected``)
+    rejected: int = 0
 
 
 @dataclass(frozen=True)

@@ -175,3 +175,65 @@ def test_two_robots_giving_one_object_different_ids_in_a_bag_make_one_instance(t
         oid, ov = match_world(world, points=inst.points)
         assert oid is not None and ov >= MATCH_MIN
         assert by_object[oid] == [iid], f"world object #{oid} is one instance, not {by_object[oid]}"
+
+
+class _Mislabelling:
+    """An adapter wrapper whose r0 detector says 'spaceship' at one tick (a bad message in the bag)."""
+
+    def __init__(self, inner: object, tick: int):
+        self.inner, self.name, self.tick = inner, "sim", tick
+
+    def _bad(self, events: list[Event], tick: int) -> list[Event]:
+        out = []
+        for e in events:
+            if tick == self.tick and isinstance(e, FrameObserved) and e.robot == "r0" and e.detections:
+                d = e.detections[0]
+                e = e.model_copy(update={"detections": (d.model_copy(update={"category": "spaceship"}), *e.detections[1:])})
+            out.append(e)
+        return out
+
+    def start(self, mission: Mission) -> list[Event]:
+        return self._bad(self.inner.start(mission), 0)  # type: ignore[attr-defined]
+
+    def execute(self, commands: list[CommandIssued], tick: int) -> list[Event]:
+        return self._bad(self.inner.execute(commands, tick), tick)  # type: ignore[attr-defined]
+
+    def close(self) -> None:
+        self.inner.close()  # type: ignore[attr-defined]
+
+
+def test_a_bad_detections_message_in_a_bag_is_refused_by_topic_and_index_and_ingest_goes_on(tmp_path: Path) -> None:
+    """Issue 16's bad input through ingest: the refusal is an ``ObservationRejected``
+    event naming the topic and the message's index; every other frame is ingested, and
+    ``inspect`` says what was refused."""
+    from adapters.robot.bag import BagRecorder
+    from adapters.robot.config import bridge_spec
+    from adapters.sim.adapter import SimAdapter
+    from corelnav.cli import main
+    from engine.events.types import ObservationRejected
+    from engine.runtime import run_mission
+
+    mission = _mission()
+    bag = tmp_path / "b"
+    rec = BagRecorder(_Mislabelling(SimAdapter(), tick=3), bridge_spec(mission), bag)  # type: ignore[arg-type]
+    try:
+        run_mission(mission, rec, make_policy("corelnav"), build_gateway(mission.models), out=None, ticks=8)
+    finally:
+        rec.close()
+    out = tmp_path / "o.mcap"
+    res = ingest_bag(bag, mission, out)
+    events, _ = read_log(out)
+    (rej,) = [e for e in events if isinstance(e, ObservationRejected)]
+    assert rej.robot == "r0" and rej.stream == "detections"
+    assert "category 'spaceship'" in rej.reason and "not in the vocabulary" in rej.reason
+    assert rej.where is not None and rej.where.startswith("/r0/") and "message #3" in rej.where
+    assert res.state.robot("r0").rejected == 1
+    frames = [e for e in events if isinstance(e, FrameObserved)]
+    assert sum(1 for e in frames if e.robot == "r1") == res.ticks + 1  # r1 lost nothing
+    assert not any(d.category == "spaceship" for e in frames for d in e.detections)
+    info = CliRunner().invoke(main, ["inspect", str(out)], catch_exceptions=False).output
+    assert "r0: 1 message(s) refused" in info and "message #3" in info
+    summary = json.loads(CliRunner().invoke(main, ["inspect", str(out), "--json"], catch_exceptions=False).output)
+    assert summary["rejected_observations"]["r0"]["count"] == 1
+    check = CliRunner().invoke(main, ["replay", str(out), "--check", "--json"], catch_exceptions=False)
+    assert check.exit_code == 0 and json.loads(check.output)["divergence"] is None

@@ -69,6 +69,37 @@ def test_instance_detections_message_is_registered_and_round_trips() -> None:
     assert rm.type_hash(rm.INSTANCE_DETECTIONS).startswith("RIHS01_")
 
 
+def _bad_detections(**change: object) -> object:
+    """A valid two-detection message (chair 7, table 300), with fields replaced."""
+    from dataclasses import replace
+
+    mask = np.zeros((48, 64), np.uint16)
+    mask[2:9, 3:7], mask[20:30, :] = 7, 300
+    msg = rm.detections(mask, {7: "chair", 300: "table"}, 9, "c", {7: 0.5, 300: 0.9})
+    return _rt(replace(msg, **change), rm.INSTANCE_DETECTIONS)  # type: ignore[type-var]
+
+
+@pytest.mark.parametrize(
+    ("change", "says"),
+    [
+        ({"categories": ["chair", "spaceship"]}, "category 'spaceship' of id 300 is not in the vocabulary"),
+        ({"scores": np.array([math.nan, 0.9], np.float32)}, "score nan of id 7 is not a probability"),
+        ({"scores": np.array([0.5, 1.5], np.float32)}, "score 1.5 of id 300 is not a probability"),
+        ({"scores": np.array([0.5, -0.1], np.float32)}, "of id 300 is not a probability"),
+        ({"ids": np.array([7, 12], np.uint16)}, "id 12 (table) has no pixel in the mask"),
+        ({"ids": np.array([7, 7], np.uint16)}, "id 7 is listed twice"),
+        ({"categories": ["chair"]}, "2 ids but 1 categories"),
+        ({"scores": np.array([0.5], np.float32)}, "2 ids but 1 scores"),
+    ],
+)
+def test_a_detections_message_that_says_something_impossible_is_refused(change: dict[str, object], says: str) -> None:
+    """Issue 16's bad input: the message is refused with one line naming what is wrong."""
+    assert rm.detections_of(_bad_detections()).categories == {7: "chair", 300: "table"}  # as sent, it is fine
+    with pytest.raises(rm.MessageError) as err:
+        rm.detections_of(_bad_detections(**change))
+    assert says in str(err.value) and "\n" not in str(err.value)
+
+
 def test_key_conventions() -> None:
     assert ros_topic("r0", "odom") == "/r0/odom"
     assert topic_key("r0", "odom") == "r0/odom"

@@ -32,6 +32,8 @@ S = 1_000_000_000
 T = 1_700_000_000 * S  # a frame stamp on a robot's wall clock
 CAM = CameraIntrinsics.from_hfov(8, 6, 79.0)
 
+CATS = ("chair", "table", "sofa", "bed", "lamp", "tv", "sink", "oven", "clock", "mirror", "plant", "towel")
+
 
 def _mission(**bridge: object) -> Mission:
     m = generate_episode("objnav2", 0, 0)
@@ -197,7 +199,7 @@ def _panorama_msg(stamp: int) -> Any:
     for k in range(3):
         mask = np.zeros((6, 8), np.uint16)
         mask[1, k] = 3 + k
-        views.append((k * 2.0, np.full((6, 8), 1000 + k, np.uint16), mask, {3 + k: f"cat{k}"},
+        views.append((k * 2.0, np.full((6, 8), 1000 + k, np.uint16), mask, {3 + k: CATS[k]},
                       np.full((6, 8, 3), 10 * k, np.uint8)))
     return rm.panorama(Pose(x=1.5, y=-2.0, yaw=0.5), CAM, views, stamp, "map", "cam")
 
@@ -211,7 +213,7 @@ def test_a_panorama_message_becomes_one_panorama_event() -> None:
     assert pan.camera.width == 8 and pan.camera.height == 6
     assert [v.yaw for v in pan.views] == [0.0, 2.0, 4.0]
     for k, v in enumerate(pan.views):
-        assert (v.depth == 1000 + k).all() and {d.id: d.category for d in v.detections} == {3 + k: f"cat{k}"} and v.mask[1, k] == 3 + k
+        assert (v.depth == 1000 + k).all() and {d.id: d.category for d in v.detections} == {3 + k: CATS[k]} and v.mask[1, k] == 3 + k
         assert v.rgb is not None and (v.rgb == 10 * k).all()
     assert asm.panorama("r0", 19.0) is None, "each panorama is handed out once"
     assert asm.panorama("r1", 0.0) is None
@@ -330,3 +332,51 @@ def test_attachments_round_trip_and_sequence_gaps_are_counted() -> None:
     for seq in (1, 2, 5, 6):
         asm.on_message("r0", "camera_info", rm.camera_info(CAM, 0, "cam"), 1.0, seq)
     assert asm.streams["r0"].gaps == 2 and asm.streams["r1"].gaps == 0
+
+
+# ----------------------------------------------------------------------------- bad input
+
+
+def test_a_refused_message_is_reported_by_the_next_tick_and_the_robot_goes_on() -> None:
+    """Issue 16: a detections message naming a category outside the vocabulary is refused
+    with a recorded reason and a counter; the frame it belonged to never completes, and
+    the robot's next frame is served as usual."""
+    from engine.events.types import ObservationRejected
+    from engine.reducers import reduce
+    from engine.reducers.state import MissionState, RobotState
+
+    asm = _asm()
+    tb = TickBuilder(asm, ["r0", "r1"])
+    info(asm, "r0", 10.0)
+    pose(asm, "r0", T, 10.0, 1.0)
+    depth(asm, "r0", T, 10.0)
+    rgb(asm, "r0", T, 10.0)
+    mask = np.zeros((6, 8), np.uint16)
+    mask[2:4, 3:5] = 7
+    asm.on_message("r0", "detections", rm.detections(mask, {7: "spaceship"}, T, "cam"), 10.0, where="/r0/detections message #3")
+    assert asm.fresh("r0", None) is None, "the frame of the refused detections never completes"
+    assert asm.streams["r0"].dropped == 1
+    later = frame(asm, "r0", T + S, 11.0, 1.2)  # the next frame is fine
+    events = tb.events(1, {"r0": later}, {}, {})
+    (rej,) = [e for e in events if isinstance(e, ObservationRejected)]
+    assert (rej.robot, rej.stream, rej.where, rej.source) == ("r0", "detections", "/r0/detections message #3", "robot:r0")
+    assert rej.reason == "detections: category 'spaceship' of id 7 is not in the vocabulary"
+    assert [type(e).__name__ for e in events if e.robot == "r0"][-1] == "FrameObserved"  # type: ignore[attr-defined]
+    assert not [e for e in tb.events(2, {}, {}, {}) if isinstance(e, ObservationRejected)], "reported once"
+    s = MissionState(robots=(RobotState(id="r0", index=0, pose=Pose(x=0.0, y=0.0)),))
+    assert reduce(s, rej).robot("r0").rejected == 1
+
+
+def test_a_mask_of_the_wrong_size_is_refused() -> None:
+    asm = _asm()
+    tb = TickBuilder(asm, ["r0", "r1"])
+    info(asm, "r0", 10.0)
+    pose(asm, "r0", T, 10.0, 1.0)
+    depth(asm, "r0", T, 10.0)
+    rgb(asm, "r0", T, 10.0)
+    mask = np.zeros((12, 16), np.uint16)  # the depth image is 8 x 6
+    mask[2:4, 3:5] = 7
+    asm.on_message("r0", "detections", rm.detections(mask, {7: "chair"}, T, "cam"), 10.0)
+    assert asm.fresh("r0", None) is None
+    (rej,) = [e for e in tb.events(1, {}, {}, {}) if type(e).__name__ == "ObservationRejected"]
+    assert rej.reason == "detections: mask 16x12 does not match depth 8x6"  # type: ignore[attr-defined]
