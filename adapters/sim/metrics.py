@@ -441,7 +441,7 @@ def association_quality(world: World, state: MissionState) -> dict[str, Any]:
     matched_by: dict[int, list[int]] = {}
     evaluated = matched = same_label = 0
     unmatched: list[int] = []
-    tentative: dict[int, InstanceRecord] = getattr(state, "tentative", {})
+    tentative = state.tentative
     observed_set: set[int] = set()
     for iid in sorted({*state.instances, *tentative}):
         rec = state.instances.get(iid) or tentative[iid]

@@ -25,9 +25,10 @@ Defaults: the band is ``0.3..0.6`` m and ``arrive_m`` 0.25 m, so that a robot th
 arrives is within ~0.85 m of the target's footprint (the simulator's success test is
 1.0 m from the true footprint with a line of sight); poses with a line of sight to
 the target centre (no occupied cell outside the footprints) are preferred, and among
-them, for a target whose detections were all made from one side
-(``InstanceRecord.seen_side``: a mirror on a wall, a sofa against one), poses on that
-side: without it a robot closed on a mirror from the next room, the wall between.
+them, for a flat target whose detections were all made from one side
+(``InstanceRecord.seen_side``: a mirror or a picture on a wall), poses on that side
+(:func:`in_front`): without it a robot closed on a mirror from the next room, the wall
+between.
 
 A target on a carrier (a pillow on a bed) is judged by its own footprint: the band cells
 within ``SUCCESS_M - arrive_m`` (less two cells) of the target; else the traversable
@@ -178,11 +179,9 @@ def approach_set(state: MissionState, target_id: int, trav: np.ndarray, cfg: Tar
         rr, cc, xs, ys = rr[los], cc[los], xs[los], ys[los]
     # ... and on the side it was seen from: a wall-mounted target's footprint takes in the
     # wall, so the ray test above passes from the next room too
-    side = state.instances[target_id].seen_side
-    if side is not None:
-        front = (xs - tx) * side[0] + (ys - ty) * side[1] > 0.0
-        if front.any():
-            rr, cc, xs, ys = rr[front], cc[front], xs[front], ys[front]
+    front = in_front(state.instances[target_id], xs, ys)
+    if front.any():
+        rr, cc, xs, ys = rr[front], cc[front], xs[front], ys[front]
     ang = np.arctan2(ys - ty, xs - tx)
     sector = np.floor((ang + math.pi) / (2 * math.pi) * cfg.samples).astype(np.int64) % cfg.samples
     mid = 0.5 * (cfg.approach_min_m + cfg.approach_max_m)
@@ -365,17 +364,22 @@ def target_gap(state: MissionState, robot: RobotState, instance: int) -> float:
     return math.hypot(dx, dy)
 
 
-def on_seen_side(state: MissionState, robot: RobotState, instance: int) -> bool:
-    """The robot stands on the side ``instance`` was seen from (always, when it has none).
+def in_front(inst: InstanceRecord, x: np.ndarray | float, y: np.ndarray | float) -> np.ndarray:
+    """Where ``(x, y)`` lies on the side a flat ``inst`` was seen from (everywhere, when it has none).
 
     Near is not enough: 0.7 m from a mirror, through the wall it hangs on, is not a view
-    of the mirror."""
-    inst = state.instances[instance]
+    of the mirror (``InstanceRecord.seen_side``)."""
+    xa, ya = np.asarray(x, np.float64), np.asarray(y, np.float64)
     side = inst.seen_side
     if side is None:
-        return True
+        return np.ones(np.broadcast(xa, ya).shape, dtype=bool)
     cx, cy = inst.center[:2]
-    return (robot.pose.x - cx) * side[0] + (robot.pose.y - cy) * side[1] > 0.0
+    return np.asarray((xa - cx) * side[0] + (ya - cy) * side[1] > 0.0)
+
+
+def on_seen_side(state: MissionState, robot: RobotState, instance: int) -> bool:
+    """The robot stands on the side ``instance`` was seen from (:func:`in_front`)."""
+    return bool(in_front(state.instances[instance], robot.pose.x, robot.pose.y))
 
 
 def _reach(state: MissionState, cfg: PolicyConfig) -> float:

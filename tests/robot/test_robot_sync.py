@@ -337,6 +337,14 @@ def test_attachments_round_trip_and_sequence_gaps_are_counted() -> None:
 # ----------------------------------------------------------------------------- bad input
 
 
+def all_but_detections(asm: TeamAssembler) -> None:
+    """Camera info, pose, depth and RGB of r0's frame at ``T``: only its detections are missing."""
+    info(asm, "r0", 10.0)
+    pose(asm, "r0", T, 10.0, 1.0)
+    depth(asm, "r0", T, 10.0)
+    rgb(asm, "r0", T, 10.0)
+
+
 def test_a_refused_message_is_reported_by_the_next_tick_and_the_robot_goes_on() -> None:
     """Issue 16: a detections message naming a category outside the vocabulary is refused
     with a recorded reason and a counter; the frame it belonged to never completes, and
@@ -347,10 +355,7 @@ def test_a_refused_message_is_reported_by_the_next_tick_and_the_robot_goes_on() 
 
     asm = _asm()
     tb = TickBuilder(asm, ["r0", "r1"])
-    info(asm, "r0", 10.0)
-    pose(asm, "r0", T, 10.0, 1.0)
-    depth(asm, "r0", T, 10.0)
-    rgb(asm, "r0", T, 10.0)
+    all_but_detections(asm)
     mask = np.zeros((6, 8), np.uint16)
     mask[2:4, 3:5] = 7
     asm.on_message("r0", "detections", rm.detections(mask, {7: "spaceship"}, T, "cam"), 10.0, where="/r0/detections message #3")
@@ -370,10 +375,7 @@ def test_a_refused_message_is_reported_by_the_next_tick_and_the_robot_goes_on() 
 def test_a_mask_of_the_wrong_size_is_refused() -> None:
     asm = _asm()
     tb = TickBuilder(asm, ["r0", "r1"])
-    info(asm, "r0", 10.0)
-    pose(asm, "r0", T, 10.0, 1.0)
-    depth(asm, "r0", T, 10.0)
-    rgb(asm, "r0", T, 10.0)
+    all_but_detections(asm)
     mask = np.zeros((12, 16), np.uint16)  # the depth image is 8 x 6
     mask[2:4, 3:5] = 7
     asm.on_message("r0", "detections", rm.detections(mask, {7: "chair"}, T, "cam"), 10.0)
