@@ -12,10 +12,12 @@ object, by geometry (:func:`match_world`):
   smaller box, then the lower id), abstaining when no box is within ``MATCH_MARGIN``
   (0.15 m: half-voxel surface offsets, pose drift). The instance matches the object with
   the most votes (ties: smaller mean distance, then lower id); its *overlap* is that
-  object's share of all the points. It counts as that object when the overlap is at
-  least ``MATCH_MIN`` (0.5, a majority). Voting per point rather than comparing whole
-  boxes keeps a pillow on a bed a pillow: the points inside both boxes go to the smaller
-  one.
+  object's votes over ``max(voting points, half of all points)``. It counts as that
+  object when the overlap is at least ``MATCH_MIN`` (0.5, a majority). Voting per point
+  rather than comparing whole boxes keeps a pillow on a bed a pillow: the points inside
+  both boxes go to the smaller one. Points near no object abstain, up to half of them:
+  depth noise spreads a window's points 0.3 m into the room, which says nothing about
+  *which* object the engine meant; an instance mostly off every object matches none.
 
 Success of a subtask (ObjectNav-style, Anderson et al. 2018, "On Evaluation of Embodied
 Navigation Agents") stays a property of the world: the engine emitted
@@ -229,7 +231,8 @@ def match_world(
 
     ``points`` (K x 3, map frame) when known, else a lattice filling ``box`` (xmin, ymin,
     zmin, xmax, ymax, zmax). See the module docstring for the vote; ``overlap`` is the
-    winner's share of the points (compare with ``MATCH_MIN``). Deterministic.
+    winner's votes over ``max(voting points, half of all points)`` (compare with
+    ``MATCH_MIN``). Deterministic.
     """
     if points is not None and np.asarray(points).reshape(-1, 3).shape[0] > 0:
         pts = np.asarray(points, float).reshape(-1, 3)
@@ -245,7 +248,7 @@ def match_world(
     mean_d = np.array([float(vd[vid == c].mean()) for c in cand])
     order = np.lexsort((cand, np.round(mean_d, 9), -counts))
     k = int(order[0])
-    return (int(cand[k]), float(counts[k]) / float(pts.shape[0]))
+    return (int(cand[k]), float(counts[k]) / max(float(voted.sum()), pts.shape[0] / 2.0))
 
 
 # ----------------------------------------------------------------------------- geometry of what the engine meant

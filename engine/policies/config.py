@@ -167,6 +167,9 @@ class MappingConfig(Section):
     assoc_depth_band_m: float = Field(0.3, gt=0.0, description="a detection's pixels beyond this (or 3 robust sigmas) from its median depth are background")
     assoc_confirm_obs: int = Field(2, ge=1, description="a tentative instance joins I_t once this many detections (views) made it")
     assoc_confirm_support: float = Field(0.5, ge=0.0, description="... and their detection scores sum to at least this")
+    assoc_trim: float = Field(
+        0.02, ge=0.0, lt=0.5, description="an instance's box leaves out this fraction of its voxels at each end of each axis (stray voxels of bleeding masks, noisy depth, drift)"
+    )
 
 
 class PolicyConfig(BaseModel):

@@ -179,9 +179,9 @@ def build_evidence(
     rows = []
     for iid in sorted(members):
         inst = state.instances.get(iid)
-        if inst is None or inst.points.shape[0] == 0:
+        if inst is None or inst.core_points.shape[0] == 0:
             continue
-        pts = inst.points[in_region(inst.points[:, :2].astype(np.float64), rois)]
+        pts = inst.core_points[in_region(inst.core_points[:, :2].astype(np.float64), rois)]
         if pts.shape[0] < MIN_POINTS and not (iid == target_id and pts.shape[0] > 0):
             continue
         rows.append(_row(iid, inst.category, pts, iid == target_id))
@@ -241,7 +241,7 @@ def render_evidence(state: MissionState, ev: Evidence, px: int = IMAGE_PX) -> np
     for row in order:
         iid = int(row["id"])
         inst = state.instances[iid]
-        pts = inst.points[in_region(inst.points[:, :2].astype(np.float64), ev.rois)]
+        pts = inst.core_points[in_region(inst.core_points[:, :2].astype(np.float64), ev.rois)]
         color = COLOR_TARGET if row["target"] else PALETTE[iid % len(PALETTE)]
         radius = 2 if row["target"] else 1
         for x, y in pts[:, :2].astype(np.float64).tolist():

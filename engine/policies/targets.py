@@ -101,8 +101,9 @@ def carrier_of(state: MissionState, target_id: int) -> int | None:
 
 
 def footprint_cells(occ: OccupancyMap, insts: list[InstanceRecord]) -> tuple[np.ndarray, np.ndarray]:
-    """(rows, cols) of the cells covered by the instances' point caches."""
-    pts = np.concatenate([i.points[:, :2].astype(np.float64) for i in insts])
+    """(rows, cols) of the cells covered by the instances' point caches (inside their boxes:
+    ``InstanceRecord.core_points``)."""
+    pts = np.concatenate([i.core_points[:, :2].astype(np.float64) for i in insts])
     rows = np.floor((pts[:, 1] - occ.origin_y) / occ.resolution).astype(np.int64)
     cols = np.floor((pts[:, 0] - occ.origin_x) / occ.resolution).astype(np.int64)
     ok = (rows >= 0) & (rows < occ.shape[0]) & (cols >= 0) & (cols < occ.shape[1])

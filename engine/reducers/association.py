@@ -23,6 +23,8 @@ detections are one physical object is decided here, from 3-D evidence, determini
    order fixed by geometry (their first voxel), never by their local ids.
 6. **Votes.** The label adds its score to the instance's votes; the category is the
    vote winner (ties by name), so a mislabelled first sighting is outvoted later.
+   The instance's box leaves out its stray voxels (:func:`robust_bounds`,
+   ``assoc_trim``); its cache keeps them, for the overlap tests.
 7. **Merge.** Every ``assoc_merge_every`` ticks and after each panorama, two instances
    whose voxels overlap by ``assoc_merge_overlap`` (of the smaller) and whose labels are
    alike become one (the lower id survives); every reference to the other id — tracks,
@@ -106,6 +108,28 @@ def surface_bounds(points: np.ndarray, voxel_m: float) -> tuple[float, float, fl
     b = InstanceRecord.bounds_of(points)
     h = voxel_m / 2.0
     return (b[0] - h, b[1] - h, b[2] - h, b[3] + h, b[4] + h, b[5] + h)
+
+
+def robust_bounds(points: np.ndarray, voxel_m: float, trim: float) -> tuple[float, float, float, float, float, float]:
+    """The box of an instance's surfaces without its stray voxels.
+
+    Per axis, the ``k``-th smallest and ``k``-th largest voxel centre, ``k = floor(trim * K)``
+    of the ``K`` voxels, grown by half a voxel (:func:`surface_bounds`). A bleeding mask,
+    depth noise and pose drift leave a thin scatter of voxels around an object; one of
+    them moved a table's box 0.4 m past its edge, so a robot stopped 1.2 m from it
+    believing it was inside the 1.0 m success distance. An object's own faces are dense
+    (a 5 cm slab of a box's face holds far more than ``trim`` of its voxels), so its
+    extreme slabs stay in; with fewer than ``1 / trim`` voxels nothing is left out.
+    """
+    n = int(points.shape[0])
+    k = int(trim * n)
+    if k <= 0:
+        return surface_bounds(points, voxel_m)
+    p = np.asarray(points, np.float64)
+    lo = np.partition(p, k, axis=0)[k]
+    hi = np.partition(p, n - 1 - k, axis=0)[n - 1 - k]
+    h = voxel_m / 2.0
+    return (float(lo[0]) - h, float(lo[1]) - h, float(lo[2]) - h, float(hi[0]) + h, float(hi[1]) + h, float(hi[2]) + h)
 
 
 def _depth_inliers(depth_m: np.ndarray, rules: FoldRules) -> np.ndarray:
@@ -253,7 +277,7 @@ def associate(
                 last_tick=tick,
                 observers=frozenset({robot}),
                 pixels=count,
-                bounds=box,
+                bounds=robust_bounds(new_pts, voxel, rules.assoc_trim),
                 votes=((det.category, round(det.score, 6)),),
                 sources=((robot, lid, tick, tick),),
                 why=((tick, robot, lid, "new"),),
@@ -280,7 +304,7 @@ def associate(
                 last_tick=tick,
                 observers=old.observers | {robot},
                 pixels=old.pixels + count,
-                bounds=surface_bounds(merged_pts, voxel),
+                bounds=robust_bounds(merged_pts, voxel, rules.assoc_trim),
                 votes=tuple(sorted(votes.items())),
                 sources=tuple(sorted((r, li, f, la) for (r, li), (f, la) in srcs.items())),
                 why=_add_why(old, (tick, robot, lid, how)) if fresh_track else old.why,
@@ -356,7 +380,7 @@ def merge_pass(
                 if ov < rules.assoc_merge_overlap:
                     continue
                 union = np.union1d(ka, kb)
-                ia = _absorb(ia, ib, union, voxel, tick, ov)
+                ia = _absorb(ia, ib, union, rules, tick, ov)
                 cache[a] = union
                 out[a] = ia
                 del out[b]
@@ -370,7 +394,7 @@ def merge_pass(
     return out, renamed
 
 
-def _absorb(a: InstanceRecord, b: InstanceRecord, keys: np.ndarray, voxel: float, tick: int, ov: float) -> InstanceRecord:
+def _absorb(a: InstanceRecord, b: InstanceRecord, keys: np.ndarray, rules: FoldRules, tick: int, ov: float) -> InstanceRecord:
     votes = dict(a.votes)
     for c, w in b.votes:
         votes[c] = round(votes.get(c, 0.0) + w, 6)
@@ -378,7 +402,7 @@ def _absorb(a: InstanceRecord, b: InstanceRecord, keys: np.ndarray, voxel: float
     for r, li, f, la in (*a.sources, *b.sources):
         old = srcs.get((r, li))
         srcs[(r, li)] = (min(f, old[0]), max(la, old[1])) if old else (f, la)
-    pts = keys_to_points(keys, voxel)
+    pts = keys_to_points(keys, rules.voxel_m)
     return replace(
         a,
         category=_vote_winner(votes),
@@ -388,7 +412,7 @@ def _absorb(a: InstanceRecord, b: InstanceRecord, keys: np.ndarray, voxel: float
         last_tick=max(a.last_tick, b.last_tick),
         observers=a.observers | b.observers,
         pixels=a.pixels + b.pixels,
-        bounds=surface_bounds(pts, voxel),
+        bounds=robust_bounds(pts, rules.voxel_m, rules.assoc_trim),
         votes=tuple(sorted(votes.items())),
         sources=tuple(sorted((r, li, f, la) for (r, li), (f, la) in srcs.items())),
         merged=tuple(sorted({*a.merged, b.id, *b.merged})),
@@ -520,6 +544,7 @@ __all__ = [
     "merge_pass",
     "overlap",
     "rename",
+    "robust_bounds",
     "supported",
     "surface_bounds",
     "voxel_keys",

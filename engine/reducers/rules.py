@@ -67,6 +67,9 @@ class FoldRules:
     assoc_confirm_obs: int = 2
     #: ... and their scores sum to this much (``mapping.assoc_confirm_*``)
     assoc_confirm_support: float = 0.5
+    #: an instance's box (``InstanceRecord.bounds``) spans its voxels less this fraction
+    #: at each end of each axis (``mapping.assoc_trim``; :func:`association.robust_bounds`)
+    assoc_trim: float = 0.02
 
 
 def _get(policy: dict[str, Any], section: str, key: str, default: Any) -> Any:
@@ -102,4 +105,6 @@ def rules_from_policy(policy: dict[str, Any], max_rounds: int = FoldRules.max_ro
         # absent: the log predates tentative instances, and every detection counted at once
         assoc_confirm_obs=int(_get(policy, m, "assoc_confirm_obs", 1)),
         assoc_confirm_support=float(_get(policy, m, "assoc_confirm_support", 0.0)),
+        # absent: the log predates trimmed boxes, which spanned every voxel
+        assoc_trim=float(_get(policy, m, "assoc_trim", 0.0)),
     )

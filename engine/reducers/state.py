@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
+from functools import cached_property
 from typing import Any, Literal
 
 import numpy as np
@@ -172,6 +173,23 @@ class InstanceRecord:
     def bbox(self) -> tuple[float, float, float, float, float, float]:
         assert self.bounds is not None
         return self.bounds
+
+    @cached_property
+    def core_points(self) -> np.ndarray:
+        """The points of ``points`` inside ``bounds``: the instance without its stray voxels.
+
+        Association trims the box (``association.robust_bounds``); footprints and
+        verification evidence are drawn from these points, so that every consumer sees
+        the same object. Read-only, computed once per record.
+        """
+        if self.points.shape[0] == 0:
+            return self.points
+        b = np.asarray(self.bbox, np.float64)
+        p = self.points.astype(np.float64)
+        inside = np.all((p >= b[:3] - 1e-6) & (p <= b[3:] + 1e-6), axis=1)
+        if bool(inside.all()):
+            return self.points
+        return frozen_array(self.points[inside])
 
     @property
     def center(self) -> tuple[float, float, float]:

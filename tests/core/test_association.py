@@ -16,15 +16,22 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+import pytest
 from assoc_scene import frame, started
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from engine.events.base import Pose
-from engine.events.types import TaskSpec, TasksRegistered
+from engine.events.types import FrameObserved, TaskSpec, TasksRegistered
 from engine.hashing import state_hash
 from engine.reducers import fold, reduce
-from engine.reducers.association import merge_now, overlap, voxel_keys
+from engine.reducers.association import (
+    merge_now,
+    overlap,
+    robust_bounds,
+    surface_bounds,
+    voxel_keys,
+)
 from engine.reducers.rules import rules_from_policy
 from engine.reducers.state import Hypothesis, InstanceRecord, MissionState
 
@@ -212,3 +219,43 @@ def test_association_is_identical_across_processes_and_hash_seeds() -> None:
 def test_fold_of_frames_is_the_same_as_reducing_one_by_one() -> None:
     events = [frame("r0", Pose(x=0.0, y=0.0), SCENE, tick=0), frame("r1", Pose(x=0.0, y=0.5), SCENE, tick=0)]
     assert state_hash(fold(events, started())) == state_hash(reduce(reduce(started(), events[0]), events[1]))
+
+
+def test_robust_bounds_leave_out_stray_voxels_but_never_an_objects_own_faces() -> None:
+    """``mapping.assoc_trim``: per axis the k-th extreme voxel centres, k = floor(trim * K)."""
+    g = np.arange(0.025, 1.0, 0.05)
+    face = np.array([(x, y, 0.025) for x in g for y in g], np.float32)  # a 1 m x 1 m slab: 400 voxels
+    strays = np.array([(1.6, 0.5, 0.025), (0.5, -0.7, 0.025), (0.5, 0.5, 0.925)], np.float32)
+    pts = np.concatenate([face, strays])
+    assert surface_bounds(face, 0.05) == robust_bounds(face, 0.05, 0.02)  # dense faces stay in
+    lo_x, lo_y, _z0, hi_x, hi_y, hi_z = robust_bounds(pts, 0.05, 0.02)
+    assert (lo_x, lo_y, hi_x, hi_y, hi_z) == pytest.approx((0.0, 0.0, 1.0, 1.0, 0.05), abs=1e-6)
+    assert surface_bounds(pts, 0.05)[3] > 1.6  # what an untrimmed box spans
+    assert robust_bounds(pts[:40], 0.05, 0.02) == surface_bounds(pts[:40], 0.05)  # too few voxels to trim
+    assert robust_bounds(pts, 0.05, 0.0) == surface_bounds(pts, 0.05)
+
+
+def _bleeding_frame(robot: str, pose: Pose, tick: int, bleed: bool = True) -> FrameObserved:
+    """The bed, its mask bleeding onto a thin post beside its near corner, at the bed's depth."""
+    post = (3.0, 0.85, 0.0, 3.05, 0.9, 0.25)
+    ev = frame(robot, pose, [(5, "bed", BED), (9, "post", post)] if bleed else [(5, "bed", BED)], tick=tick)
+    mask = np.where(ev.mask == 9, np.uint16(5), ev.mask)
+    return ev.model_copy(update={"mask": mask, "detections": tuple(d for d in ev.detections if d.id == 5)})
+
+
+def test_a_bleeding_mask_leaves_the_instance_box_and_footprint_on_the_object() -> None:
+    """The box and ``core_points`` (footprints, verification evidence) leave out the bleed;
+    ``points`` keeps it for association; a log from before trimming folds untrimmed."""
+    s, clean = started(), started()
+    for t in range(3):
+        s = reduce(s, _bleeding_frame("r0", Pose(x=0.1 * t, y=0.0), t))
+        clean = reduce(clean, _bleeding_frame("r0", Pose(x=0.1 * t, y=0.0), t, bleed=False))
+    (inst,), (seen,) = s.instances.values(), clean.instances.values()
+    assert float(inst.points[:, 1].max()) > BED[4]  # the bleed is in the cache ...
+    assert inst.bbox == pytest.approx(seen.bbox, abs=1e-6)  # ... not in the box
+    assert float(inst.core_points[:, 1].max()) < BED[4]
+    assert rules_from_policy({"mapping": {"voxel_m": 0.05}}).assoc_trim == 0.0
+    old = replace(started(), rules=replace(started().rules, assoc_trim=0.0))
+    for t in range(3):
+        old = reduce(old, _bleeding_frame("r0", Pose(x=0.1 * t, y=0.0), t))
+    assert next(iter(old.instances.values())).bbox[4] > BED[4] + 0.05

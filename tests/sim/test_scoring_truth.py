@@ -92,6 +92,19 @@ def test_a_pillow_on_a_bed_matches_the_pillow_and_the_bed_the_bed() -> None:
     assert match_world(W, box=(6.8, 6.8, 0.0, 7.2, 7.2, 0.5)) == (None, 0.0)  # empty floor
 
 
+def test_points_near_no_object_abstain_up_to_half_of_them() -> None:
+    """A thin window seen through depth noise: its points spread into the room, yet they
+    name no other object; an instance mostly off every object matches none."""
+    wall = box_world([("window", (0.0, 1.0, 1.0, 0.06, 2.0, 2.0))])
+    on = np.array([(0.03, y, z) for y in np.linspace(1.05, 1.95, 10) for z in np.linspace(1.05, 1.95, 6)], np.float32)
+    off = on + np.array([0.3, 0.0, 0.0], np.float32)  # 0.27 m into the room: nearer no box than 0.15 m
+    assert match_world(wall, points=np.concatenate([on, off[:40]])) == (1, 1.0)  # 40 of 100 abstain
+    oid, ov = match_world(wall, points=np.concatenate([on[:20], off]))  # 20 on it, 60 off
+    assert oid == 1 and ov == pytest.approx(20 / 40) and ov >= MATCH_MIN  # the boundary: a quarter of all points
+    oid, ov = match_world(wall, points=np.concatenate([on[:19], off]))
+    assert ov < MATCH_MIN  # fewer than a quarter of its points on the window: no match
+
+
 def test_points_inside_two_boxes_go_to_the_smaller_one() -> None:
     shelf = box_world([("bookshelf", (0.0, 0.0, 0.0, 1.0, 0.4, 1.8)), ("book", (0.2, 0.1, 0.9, 0.4, 0.3, 1.1))])
     book = np.array([(x, y, z) for x in (0.25, 0.35) for y in (0.15, 0.25) for z in (0.95, 1.05)], np.float32)

@@ -90,7 +90,8 @@ def test_aggregate_uses_live_points_and_union_of_rois() -> None:
     agg = build_evidence(s, TASK, 10, (0, 1), True, 4.0)
     assert {r["id"] for r in agg.rows} == {10, 1, 3}  # plant enters: P_live ∩ R_h, any observer
     # evidence observed after the nodes were made enters the aggregate
-    grown = replace(s.instances[1], points=np.concatenate([s.instances[1].points, box_points(4.3, 3.5, 1.5, 4.6, 3.8, 1.9)]))
+    # bounds=None: the record derives its box from the grown cache, as the reducers' records do
+    grown = replace(s.instances[1], points=np.concatenate([s.instances[1].points, box_points(4.3, 3.5, 1.5, 4.6, 3.8, 1.9)]), bounds=None)
     s2 = replace(s, instances={**s.instances, 1: grown})
     agg2 = build_evidence(s2, TASK, 10, (0, 1), True, 4.0)
     lamp = next(r for r in agg2.rows if r["id"] == 1)
