@@ -271,9 +271,11 @@ def run(mission_path: str, out: str | None, seed: int | None, preset: str, sets:
 # --------------------------------------------------------------------------- inspect
 
 
-def log_summary(path: str, instances: bool = False) -> dict[str, Any]:
+def log_summary(path: str, instances: bool = False, rescore: bool = False) -> dict[str, Any]:
     """What ``inspect`` prints; ``instances``: also fold the log and tell, for every instance
-    a task's timeline names, what it is made of and why (association provenance)."""
+    a task's timeline names, what it is made of and why (association provenance);
+    ``rescore``: score a simulated run with this code's scorer instead of reading the
+    score its ``MissionEnded`` recorded (``outcome["rescored"]`` says so)."""
     from engine.diff import task_timeline
     from engine.events.log import log_digest
     from engine.events.types import MissionEnded, MissionStarted, ObservationRejected
@@ -283,17 +285,21 @@ def log_summary(path: str, instances: bool = False) -> dict[str, Any]:
     events, report = _load_log(path)
     start: MissionStarted = events[0]
     end = events[-1] if isinstance(events[-1], MissionEnded) else None
-    state = fold(events) if end is None or instances else None  # folded once, if at all
+    state = fold(events) if end is None or instances or rescore else None  # folded once, if at all
     if end is not None:
         outcome = dict(end.outcome)
     else:
         assert state is not None
         outcome = engine_outcome(state)
+    if end is None or rescore:
+        assert state is not None
         mission = _mission_of(events, path)
         if mission.backend == "sim" and mission.ground_truth is not None:
             from adapters.sim.metrics import score
 
             outcome["score"] = score(mission, events, state=state)
+            if end is not None:
+                outcome["rescored"] = True
     counts = Counter(type(e).__name__ for e in events)
     rejected: dict[str, dict[str, Any]] = {}
     for e in events:
@@ -333,9 +339,11 @@ def log_summary(path: str, instances: bool = False) -> dict[str, Any]:
 @click.option("--json", "as_json", is_flag=True,
               help="Print one JSON object: events, ticks, digest, outcome, truncated, recovered_events, timelines ...")
 @click.option("--timeline", is_flag=True, help="Per task: candidates, verdicts with the gate's reasons, assignment, closing.")
-def inspect(log: str, as_json: bool, timeline: bool) -> None:
+@click.option("--rescore", is_flag=True,
+              help="Score a simulated run with this version's scorer, not the score recorded when it ended.")
+def inspect(log: str, as_json: bool, timeline: bool, rescore: bool) -> None:
     """Summarize LOG: events, ticks, digest, outcome, truncation."""
-    info = log_summary(log, instances=timeline)
+    info = log_summary(log, instances=timeline, rescore=rescore)
     if as_json:
         click.echo(json.dumps(info, sort_keys=True, default=str))
         return
@@ -350,6 +358,8 @@ def inspect(log: str, as_json: bool, timeline: bool) -> None:
         where = f" ({f['where']})" if f["where"] else ""
         click.echo(f"  {robot}: {r['count']} message(s) refused; first at tick {f['tick']}{where}: {f['reason']}")
     _print_outcome(info["outcome"])
+    if info["outcome"].get("rescored"):
+        click.echo("  (scored by this version's scorer, not the one that recorded the log)")
     click.echo(f"  digest: {info['digest']}")
     if timeline:
         _print_timelines(info["timelines"], info["outcome"].get("score"))
