@@ -181,7 +181,8 @@ def build_evidence(
         inst = state.instances.get(iid)
         if inst is None or inst.core_points.shape[0] == 0:
             continue
-        pts = inst.core_points[in_region(inst.core_points[:, :2].astype(np.float64), rois)]
+        core = inst.core_points
+        pts = core[in_region(core[:, :2].astype(np.float64), rois)]
         if pts.shape[0] < MIN_POINTS and not (iid == target_id and pts.shape[0] > 0):
             continue
         rows.append(_row(iid, inst.category, pts, iid == target_id))
@@ -240,8 +241,8 @@ def render_evidence(state: MissionState, ev: Evidence, px: int = IMAGE_PX) -> np
     order = sorted(ev.rows, key=lambda r: (bool(r["target"]), int(r["id"])))
     for row in order:
         iid = int(row["id"])
-        inst = state.instances[iid]
-        pts = inst.core_points[in_region(inst.core_points[:, :2].astype(np.float64), ev.rois)]
+        core = state.instances[iid].core_points
+        pts = core[in_region(core[:, :2].astype(np.float64), ev.rois)]
         color = COLOR_TARGET if row["target"] else PALETTE[iid % len(PALETTE)]
         radius = 2 if row["target"] else 1
         for x, y in pts[:, :2].astype(np.float64).tolist():

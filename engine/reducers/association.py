@@ -125,9 +125,8 @@ def robust_bounds(points: np.ndarray, voxel_m: float, trim: float) -> tuple[floa
     k = int(trim * n)
     if k <= 0:
         return surface_bounds(points, voxel_m)
-    p = np.asarray(points, np.float64)
-    lo = np.partition(p, k, axis=0)[k]
-    hi = np.partition(p, n - 1 - k, axis=0)[n - 1 - k]
+    q = np.partition(points, (k, n - 1 - k), axis=0)  # one pass for both order statistics
+    lo, hi = q[k].astype(np.float64), q[n - 1 - k].astype(np.float64)
     h = voxel_m / 2.0
     return (float(lo[0]) - h, float(lo[1]) - h, float(lo[2]) - h, float(hi[0]) + h, float(hi[1]) + h, float(hi[2]) + h)
 
