@@ -7,6 +7,7 @@ number is expected (``nan``, ``inf``, ``1e999``), is bad input (exit 2).
 
 from __future__ import annotations
 
+import copy
 import math
 from typing import Any, Literal
 
@@ -124,6 +125,12 @@ class VerifyConfig(Section):
         "PNG bytes enter the request key and would tie replay to one PNG encoder build",
     )
     image_px: int = Field(256, ge=64, le=1024, description="side of the rendered evidence image")
+    surface_rows: bool = Field(
+        True,
+        description="evidence rows box the surfaces behind the voxel centres (half a voxel beyond them, as instance "
+        "boxes do); centres alone make every box a voxel short and passed under(bed, lamp) for a lamp on a nightstand "
+        "beside the bed. Logs recorded before it replay with false",
+    )
 
 
 class TargetConfig(Section):
@@ -162,7 +169,21 @@ class MappingConfig(Section):
     assoc_min_overlap: float = Field(0.25, gt=0.0, le=1.0, description="a detection joins an instance when this fraction of its voxels is within a voxel of the instance's points")
     assoc_track_overlap: float = Field(0.02, ge=0.0, le=1.0, description="... or this fraction when its track was on that instance recently")
     assoc_track_ticks: int = Field(20, ge=0, description="a track is recent for this many ticks")
-    assoc_merge_overlap: float = Field(0.5, gt=0.0, le=1.0, description="instances overlapping this much (of the smaller) with alike labels are merged")
+    assoc_merge_overlap: float = Field(0.5, gt=0.0, le=1.0, description="instances overlapping this much (of the smaller, within assoc_merge_reach voxels) with alike labels are merged")
+    assoc_merge_inside: float = Field(
+        0.6,
+        ge=0.0,
+        le=1.0,
+        description="... or when assoc_min_overlap of the smaller's voxels does and this fraction of its box lies inside "
+        "the other's (two views of one object apart by pose drift); 0 turns it off",
+    )
+    assoc_merge_reach: int = Field(
+        2,
+        ge=1,
+        le=3,
+        description="merges count the smaller's voxels within this many voxels of the other's (joins: within one); "
+        "two robots' views of one object lie apart by their drift",
+    )
     assoc_merge_every: int = Field(10, ge=1, description="the merge pass runs every this many ticks (and after every panorama)")
     assoc_depth_band_m: float = Field(0.3, gt=0.0, description="a detection's pixels beyond this (or 3 robust sigmas) from its median depth are background")
     assoc_confirm_obs: int = Field(2, ge=1, description="a tentative instance joins I_t once this many detections (views) made it")
@@ -241,3 +262,18 @@ def parse_set_options(items: tuple[str, ...] | list[str]) -> dict[str, str]:
         k, v = item.split("=", 1)
         out[k.strip()] = v.strip()
     return out
+
+
+#: settings added after logs were recorded without them, with the value those logs ran under:
+#: a logged config that lacks one rebuilds the policy that made it (:func:`logged_config`)
+ABSENT_IN_OLD_LOGS: dict[tuple[str, str], Any] = {("verify", "surface_rows"): False}
+
+
+def logged_config(config: dict[str, Any]) -> PolicyConfig:
+    """The policy config a log recorded, with settings it predates at the values it ran under."""
+    data = copy.deepcopy(config)
+    for (section, key), value in ABSENT_IN_OLD_LOGS.items():
+        node = data.setdefault(section, {})
+        if isinstance(node, dict) and key not in node:
+            node[key] = value
+    return PolicyConfig.model_validate(data)

@@ -140,9 +140,17 @@ def box_of_row(row: dict[str, Any]) -> Box:
     return Box(b[0], b[1], b[2], b[3], b[4], b[5])
 
 
-def _row(iid: int, category: str, pts: np.ndarray, target: bool) -> dict[str, Any]:
-    lo = pts.min(axis=0)
-    hi = pts.max(axis=0)
+def _row(iid: int, category: str, pts: np.ndarray, target: bool, grow_m: float) -> dict[str, Any]:
+    """One instance's table row; its box grown by ``grow_m`` from the voxel centres ``pts``.
+
+    ``grow_m`` is half a voxel (``verify.surface_rows``): a centre lies half a voxel inside
+    the surface it stands for, so the centres' box is a voxel short on every axis, and
+    the vertical relations, decided within ``VERTICAL_TOL`` (5 cm), flip on it: a bed
+    whose top is 0.60 m and a lamp on a nightstand beside it, whose bottom is 0.50 m,
+    read as 0.575 and 0.525, and ``under(bed, lamp)`` held.
+    """
+    lo = pts.min(axis=0).astype(np.float64) - grow_m
+    hi = pts.max(axis=0).astype(np.float64) + grow_m
     mean = pts.mean(axis=0, dtype=np.float64)
     return {
         "id": int(iid),
@@ -162,9 +170,19 @@ def target_xy(state: MissionState, target_id: int) -> tuple[float, float]:
 
 
 def build_evidence(
-    state: MissionState, task: TaskSpec, target_id: int, nodes: tuple[int, ...], aggregated: bool, roi_m: float
+    state: MissionState,
+    task: TaskSpec,
+    target_id: int,
+    nodes: tuple[int, ...],
+    aggregated: bool,
+    roi_m: float,
+    surface_rows: bool = True,
 ) -> Evidence:
-    """``E_n(h)`` for one node (``aggregated=False``) or ``E_h^agg`` over ``nodes`` (Eq. 6)."""
+    """``E_n(h)`` for one node (``aggregated=False``) or ``E_h^agg`` over ``nodes`` (Eq. 6).
+
+    ``surface_rows``: the rows box surfaces, half a voxel (``state.rules.voxel_m``) beyond
+    the points' centres (:func:`_row`); false only for logs recorded before it.
+    """
     if not nodes:
         raise ValueError("evidence needs at least one node")
     if not aggregated and len(nodes) != 1:
@@ -176,6 +194,7 @@ def build_evidence(
         members = set(state.instances)
     else:
         members = set(topo_nodes[0].visible) | {target_id}
+    grow_m = state.rules.voxel_m / 2.0 if surface_rows else 0.0
     rows = []
     for iid in sorted(members):
         inst = state.instances.get(iid)
@@ -185,7 +204,7 @@ def build_evidence(
         pts = core[in_region(core[:, :2].astype(np.float64), rois)]
         if pts.shape[0] < MIN_POINTS and not (iid == target_id and pts.shape[0] > 0):
             continue
-        rows.append(_row(iid, inst.category, pts, iid == target_id))
+        rows.append(_row(iid, inst.category, pts, iid == target_id, grow_m))
     return Evidence(task, int(target_id), tuple(nodes), aggregated, rois, tuple(rows))
 
 

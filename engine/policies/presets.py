@@ -10,7 +10,7 @@ from __future__ import annotations
 from typing import Any
 
 from engine.mission import Mission
-from engine.policies.config import PolicyConfig, apply_overrides
+from engine.policies.config import PolicyConfig, apply_overrides, logged_config
 from engine.policies.corelnav import CoRelNavPolicy
 
 PRESETS: dict[str, dict[str, Any]] = {
@@ -48,7 +48,7 @@ def make_policy(name: str, overrides: dict[str, Any] | None = None) -> CoRelNavP
 
 def policy_from_log(preset: str, config: dict[str, Any]) -> CoRelNavPolicy:
     """Rebuild the logged policy exactly (its full config is in ``MissionStarted``)."""
-    return CoRelNavPolicy(preset=preset, config=PolicyConfig.model_validate(config))
+    return CoRelNavPolicy(preset=preset, config=logged_config(config))
 
 
 def prepare_mission(mission: Mission, config: PolicyConfig) -> Mission:

@@ -81,7 +81,9 @@ def request_payload(state: MissionState, ev: Evidence, send_image: bool, image_p
 
 
 def evidence_for(state: MissionState, plan: VerifyPlan, cfg: PolicyConfig) -> Evidence:
-    return build_evidence(state, state.task(plan.task).spec, plan.target_id, plan.nodes, plan.aggregated, cfg.verify.roi_m)
+    return build_evidence(
+        state, state.task(plan.task).spec, plan.target_id, plan.nodes, plan.aggregated, cfg.verify.roi_m, cfg.verify.surface_rows
+    )
 
 
 # ----------------------------------------------------------------------------- the gate

@@ -16,13 +16,16 @@ from engine.policies.presets import policy_from_log
 from engine.replay import replay
 
 GOLDEN = sorted((Path(__file__).parent.parent / "golden").glob("*.mcap"))
+#: logs recorded before a policy setting existed; they replay with the value they ran under
+#: (``engine.policies.config.ABSENT_IN_OLD_LOGS``), never with today's default
+BEFORE_SETTINGS = sorted((Path(__file__).parent.parent / "golden" / "legacy").glob("pre-*.mcap"))
 
 
 def test_there_are_golden_logs() -> None:
     assert GOLDEN, "tests/golden has no logs: run tools/regen_golden.py"
 
 
-@pytest.mark.parametrize("path", GOLDEN, ids=[p.stem for p in GOLDEN])
+@pytest.mark.parametrize("path", GOLDEN + BEFORE_SETTINGS, ids=[p.stem for p in GOLDEN + BEFORE_SETTINGS])
 def test_golden_log_replays_without_divergence(path: Path) -> None:
     events, report = read_log(path)
     assert not report.truncated
@@ -33,3 +36,14 @@ def test_golden_log_replays_without_divergence(path: Path) -> None:
         f"{path.name} diverges at tick {result.divergence.tick} ({result.divergence.event}); "
         "if the change is intended, run tools/regen_golden.py"
     )
+
+
+def test_a_log_from_before_surface_rows_replays_with_centres_rows() -> None:
+    """The log predates ``verify.surface_rows``: its config lacks the key, and it is rebuilt false."""
+    from engine.policies.config import PolicyConfig
+
+    path = next(p for p in BEFORE_SETTINGS if "surface-rows" in p.name)
+    events, _ = read_log(path)
+    assert "surface_rows" not in events[0].policy["verify"]
+    assert policy_from_log(events[0].preset, events[0].policy).config.verify.surface_rows is False
+    assert PolicyConfig().verify.surface_rows is True

@@ -81,8 +81,33 @@ def test_single_node_evidence_rows() -> None:
     rows = {r["id"]: r for r in ev.rows}
     assert set(rows) == {10, 1}  # the chair is outside the ROI, the plant not in I_0
     assert rows[10]["target"] and not rows[1]["target"]
-    assert rows[1]["z_range"] == [0.025, 1.475] and rows[1]["height"] == 1.45
-    assert rows[10]["bbox"] == [3.025, 3.025, 0.025, 3.975, 4.475, 0.575]
+    # the rows box the surfaces: half a voxel beyond the points' centres (verify.surface_rows)
+    assert rows[1]["z_range"] == [0.0, 1.5] and rows[1]["height"] == 1.5
+    assert rows[10]["bbox"] == [3.0, 3.0, 0.0, 4.0, 4.5, 0.6]
+    legacy = {r["id"]: r for r in build_evidence(s, TASK, 10, (0,), False, 4.0, surface_rows=False).rows}
+    assert legacy[10]["bbox"] == [3.025, 3.025, 0.025, 3.975, 4.475, 0.575]  # how logs before it were verified
+
+
+def test_lamp_on_a_nightstand_beside_the_bed_is_not_above_the_bed() -> None:
+    """A bed 0.60 m high, a lamp on a 0.50 m nightstand beside it: ``under(bed, lamp)`` is false.
+
+    The world's boxes give a gap of -0.10 m (beyond VERTICAL_TOL); boxes of voxel centres
+    gave -0.05 m, exactly the tolerance, and the geometric verifier said YES at oracle.
+    """
+    from adapters.models.geometric import verify
+
+    under = TaskSpec(id="t0", text="the bed under a lamp", target="bed", clauses=(Clause(rho="c0", predicate="under", supports=("lamp",)),))
+    bed = inst(10, "bed", (3.0, 3.0, 0.0, 5.0, 4.5, 0.6))
+    stand = inst(2, "nightstand", (5.0, 4.5, 0.0, 5.5, 5.0, 0.5))
+    lamp = inst(1, "lamp", (5.1, 4.6, 0.5, 5.4, 4.9, 0.9))  # its grown footprint reaches over the bed's
+    s = make_state([under], [bed, stand, lamp], [node(0, 4.0, 6.5, {10, 1, 2})])
+
+    def answer(surface: bool) -> str:
+        ev = build_evidence(s, under, 10, (0,), False, 4.0, surface_rows=surface)
+        return str(verify(request_payload(s, ev, False, 64))["answer"])
+
+    assert answer(True) == "NO"
+    assert answer(False) == "YES"  # the old centres' boxes: the false YES
 
 
 def test_aggregate_uses_live_points_and_union_of_rois() -> None:
@@ -95,7 +120,7 @@ def test_aggregate_uses_live_points_and_union_of_rois() -> None:
     s2 = replace(s, instances={**s.instances, 1: grown})
     agg2 = build_evidence(s2, TASK, 10, (0, 1), True, 4.0)
     lamp = next(r for r in agg2.rows if r["id"] == 1)
-    assert lamp["z_range"][1] == 1.875
+    assert lamp["z_range"][1] == 1.9
 
 
 def test_evidence_and_render_are_deterministic() -> None:
