@@ -26,9 +26,13 @@ detections are one physical object is decided here, from 3-D evidence, determini
    The instance's box leaves out its stray voxels (:func:`robust_bounds`,
    ``assoc_trim``); its cache keeps them, for the overlap tests.
 7. **Merge.** Every ``assoc_merge_every`` ticks and after each panorama, two instances
-   whose voxels overlap by ``assoc_merge_overlap`` (of the smaller) and whose labels are
-   alike become one (the lower id survives); every reference to the other id — tracks,
-   topology nodes, hypotheses, tasks — is renamed (:func:`rename`).
+   whose labels are alike become one (the lower id survives) when the smaller's voxels
+   lie within ``assoc_merge_reach`` voxels (two: 10 cm) of the other's by
+   ``assoc_merge_overlap`` — or by ``assoc_min_overlap`` and the smaller's box lies
+   ``assoc_merge_inside`` inside the other's. Two robots' views of one object sit apart
+   by their drift (5-15 cm at ``realistic``): one voxel of reach, enough for a detection
+   to join, left a tenth of the instances duplicated. Every reference to the other id —
+   tracks, topology nodes, hypotheses, tasks — is renamed (:func:`rename`).
 8. **Confirmation.** A new instance is *tentative*: detections join it as any other,
    but policies, the field and the verifier see only ``I_t`` (``MissionState.instances``),
    which it joins once enough views made it (:func:`supported`). A detector's false
@@ -61,10 +65,17 @@ _SHIFT_X, _SHIFT_Y = 42, 21
 _MASK21 = (1 << 21) - 1
 #: how many "why" entries an instance keeps (the first joins of each track are the telling ones)
 WHY_KEEP = 24
-_NEIGHBOURS = np.array(
-    [(dx << _SHIFT_X) + (dy << _SHIFT_Y) + dz for dx in (-1, 0, 1) for dy in (-1, 0, 1) for dz in (-1, 0, 1)],
-    dtype=np.int64,
-)
+
+
+def _cube(reach: int) -> np.ndarray:
+    """Key offsets of the voxels within ``reach`` voxels (Chebyshev) of a voxel, itself included."""
+    r = range(-reach, reach + 1)
+    return np.array([(dx << _SHIFT_X) + (dy << _SHIFT_Y) + dz for dx in r for dy in r for dz in r], dtype=np.int64)
+
+
+#: the 26-neighbourhood and the voxel itself; ``_REACH[n]``: within ``n`` voxels
+_NEIGHBOURS = _cube(1)
+_REACH = {1: _NEIGHBOURS, 2: _cube(2), 3: _cube(3)}
 
 
 def voxel_keys(points: np.ndarray, voxel_m: float) -> np.ndarray:
@@ -89,14 +100,24 @@ def voxelize(points: np.ndarray, voxel_m: float) -> np.ndarray:
     return keys_to_points(voxel_keys(points, voxel_m), voxel_m)
 
 
-def overlap(new_keys: np.ndarray, old_keys: np.ndarray) -> float:
-    """Fraction of ``new_keys`` voxels within one voxel (26-neighbourhood) of ``old_keys``."""
+def overlap(new_keys: np.ndarray, old_keys: np.ndarray, reach: int = 1) -> float:
+    """Fraction of ``new_keys`` voxels within ``reach`` voxels of ``old_keys`` (1: the 26-neighbourhood).
+
+    A voxel that is itself in ``old_keys`` is near without probing its neighbours: an
+    object seen again is mostly the voxels it was, so only the rest pay for the lookups.
+    """
+    offsets = _REACH[reach]
     if new_keys.size == 0 or old_keys.size == 0:
         return 0.0
-    probe = (new_keys[:, None] + _NEIGHBOURS[None, :]).ravel()
-    idx = np.minimum(np.searchsorted(old_keys, probe), old_keys.size - 1)
-    near = (old_keys[idx] == probe).reshape(new_keys.size, _NEIGHBOURS.size).any(axis=1)
-    return float(near.mean())
+    last = old_keys.size - 1
+    same = old_keys[np.minimum(np.searchsorted(old_keys, new_keys), last)] == new_keys
+    rest = new_keys[~same]
+    near = int(same.sum())
+    if rest.size:
+        probe = (rest[:, None] + offsets[None, :]).ravel()
+        hit = old_keys[np.minimum(np.searchsorted(old_keys, probe), last)] == probe
+        near += int(hit.reshape(rest.size, offsets.size).any(axis=1).sum())
+    return near / new_keys.size
 
 
 def surface_bounds(points: np.ndarray, voxel_m: float) -> tuple[float, float, float, float, float, float]:
@@ -131,6 +152,16 @@ def robust_bounds(points: np.ndarray, voxel_m: float, trim: float) -> tuple[floa
     return (float(lo[0]) - h, float(lo[1]) - h, float(lo[2]) - h, float(hi[0]) + h, float(hi[1]) + h, float(hi[2]) + h)
 
 
+def box_inside(small: Sequence[float], large: Sequence[float]) -> float:
+    """The fraction of box ``small``'s volume inside box ``large`` (boxes as 6-tuples)."""
+    vol = inter = 1.0
+    for ax in range(3):
+        lo, hi = small[ax], small[ax + 3]
+        vol *= max(hi - lo, 0.0)
+        inter *= max(min(hi, large[ax + 3]) - max(lo, large[ax]), 0.0)
+    return inter / vol if vol > 0.0 else 0.0
+
+
 def _depth_inliers(depth_m: np.ndarray, rules: FoldRules) -> np.ndarray:
     """Pixels of one detection whose depth is near the detection's median depth.
 
@@ -148,7 +179,10 @@ def _depth_inliers(depth_m: np.ndarray, rules: FoldRules) -> np.ndarray:
 
 def _look(points: np.ndarray, pose: Pose) -> tuple[float, float, int]:
     """The planar unit vector from a detection's centroid to the camera (one view of ``seen_from``)."""
-    cx, cy = float(points[:, 0].mean()), float(points[:, 1].mean())
+    n = np.intp(points.shape[0])
+    # ndarray.mean's own arithmetic (numpy/_core/_methods.py: _mean), without its overhead
+    sx, sy = np.add.reduce(points[:, 0]), np.add.reduce(points[:, 1])
+    cx, cy = float(sx.dtype.type(sx / n)), float(sy.dtype.type(sy / n))
     dx, dy = pose.x - cx, pose.y - cy
     d = math.hypot(dx, dy)
     if d < 1e-6:
@@ -209,31 +243,10 @@ def associate(
     rules: FoldRules,
 ) -> Associated:
     """Fold one view's detections into the instance set (steps 1-6 above); inputs untouched."""
-    stride, voxel = rules.pixel_stride, rules.voxel_m
-    by_id = {d.id: d for d in detections}
-    sub = mask[::stride, ::stride]
-    present, counts = np.unique(sub[sub != 0], return_counts=True)
-    if present.size == 0:
+    voxel = rules.voxel_m
+    views = _views(depth_mm, mask, detections, camera, pose, rules)
+    if views is None:
         return Associated(instances, tracks, next_instance, {})
-    pts, pix = backproject(depth_mm, camera, pose, mask=mask != 0, stride=stride)
-    pix_ids = mask[pix[:, 0], pix[:, 1]]
-    order = np.argsort(pix_ids, kind="stable")
-    pix_sorted, pts_sorted = pix_ids[order], pts[order]
-    depth_sorted = depth_mm[pix[order, 0], pix[order, 1]].astype(np.float64) / 1000.0
-    views: list[tuple[int, str, int, int, Detection, np.ndarray]] = []
-    for lid, count in zip(present.tolist(), counts.tolist(), strict=True):
-        det = by_id.get(int(lid))
-        if det is None or count < rules.min_pixels:
-            continue
-        lo = np.searchsorted(pix_sorted, lid, side="left")
-        hi = np.searchsorted(pix_sorted, lid, side="right")
-        if hi <= lo:
-            continue
-        keep = _depth_inliers(depth_sorted[lo:hi], rules)
-        if int(keep.sum()) < rules.min_pixels:
-            continue
-        keys = voxel_keys(pts_sorted[lo:hi][keep], voxel)
-        views.append((int(keys[0]), det.category, int(lid), int(count), det, keys))
     # Geometry decides the order (the first voxel's key, then the label): a detector's
     # ids never change which instance is made first, or which id it gets.
     views.sort(key=lambda v: (v[0], v[1], v[2]))
@@ -243,9 +256,7 @@ def associate(
     cache: dict[int, np.ndarray] = {}
     margin = 2.0 * voxel
     ids_arr, lo_arr, hi_arr = _bounds_table(out)
-    for _first, _label, lid, count, det, keys in views:
-        new_pts = keys_to_points(keys, voxel)
-        box = surface_bounds(new_pts, voxel)
+    for _first, _label, lid, count, det, keys, new_pts, box in views:
         look = _look(new_pts, pose)
         track = new_tracks.get((robot, lid))
         tracked = track[0] if track is not None and tick - track[1] <= rules.assoc_track_ticks else None
@@ -287,8 +298,7 @@ def associate(
         else:
             gid = best[1]
             old = out[gid]
-            merged_keys = np.union1d(_keys_of(old, voxel, cache), keys)
-            merged_pts = keys_to_points(merged_keys, voxel)
+            merged_keys, merged_pts = _union(old, _keys_of(old, voxel, cache), keys, new_pts, voxel)
             votes = dict(old.votes)
             votes[det.category] = round(votes.get(det.category, 0.0) + det.score, 6)
             srcs = {(r, li): (f, la) for r, li, f, la in old.sources}
@@ -318,6 +328,109 @@ def associate(
     return Associated(out, new_tracks, next_instance, joined)
 
 
+#: one detection ready to join: (first voxel key, label, local id, sampled pixels, the
+#: detection, its sorted voxel keys, their centres, its surface box)
+_View = tuple[int, str, int, int, Detection, np.ndarray, np.ndarray, tuple[float, float, float, float, float, float]]
+
+
+def _views(
+    depth_mm: np.ndarray,
+    mask: np.ndarray,
+    detections: Sequence[Detection],
+    camera: CameraIntrinsics,
+    pose: Pose,
+    rules: FoldRules,
+) -> list[_View] | None:
+    """Steps 1's back-projection and depth filter for every detection of a frame at once.
+
+    The same numbers as filtering and voxelizing each detection on its own
+    (:func:`_depth_inliers`, :func:`voxel_keys`), computed with a few sorts over the
+    frame instead of a dozen small calls per detection. ``None``: no detection in view.
+    """
+    stride, voxel = rules.pixel_stride, rules.voxel_m
+    by_id = {d.id: d for d in detections}
+    sub = mask[::stride, ::stride]
+    present, counts = np.unique(sub[sub != 0], return_counts=True)
+    if present.size == 0:
+        return None
+    pts, pix = backproject(depth_mm, camera, pose, mask=mask != 0, stride=stride)
+    pix_ids = mask[pix[:, 0], pix[:, 1]]
+    if pix_ids.size == 0:  # in view, but no valid depth
+        return []
+    # one sort groups the pixels by local id and orders each group by depth
+    depth = depth_mm[pix[:, 0], pix[:, 1]].astype(np.float64) / 1000.0
+    order = np.lexsort((depth, pix_ids))
+    gids, pts, depth = pix_ids[order], pts[order], depth[order]
+    starts = np.flatnonzero(np.r_[True, gids[1:] != gids[:-1]])
+    ends = np.r_[starts[1:], gids.size].astype(np.int64)
+    sizes = ends - starts
+    # the median depth and the median absolute deviation of each group (np.median's numbers)
+    med = (depth[starts + (sizes - 1) // 2] + depth[starts + sizes // 2]) / 2.0
+    member = np.repeat(np.arange(starts.size), sizes)
+    dev = np.abs(depth - med[member])
+    dev_sorted = dev[np.lexsort((dev, member))]
+    mad = (dev_sorted[starts + (sizes - 1) // 2] + dev_sorted[starts + sizes // 2]) / 2.0
+    band = np.maximum(rules.assoc_depth_band_m, 3.0 * 1.4826 * mad)
+    keep = dev <= band[member]
+    # voxel keys of the kept points, sorted and unique within each group
+    k = np.floor(pts[keep].astype(np.float64) / voxel).astype(np.int64) + _OFF
+    codes = (k[:, 0] << _SHIFT_X) + (k[:, 1] << _SHIFT_Y) + k[:, 2]
+    kept_member = member[keep]
+    o = np.lexsort((codes, kept_member))
+    codes, kept_member = codes[o], kept_member[o]
+    first = np.r_[True, (codes[1:] != codes[:-1]) | (kept_member[1:] != kept_member[:-1])] if codes.size else np.zeros(0, bool)
+    codes, kept_member = codes[first], kept_member[first]
+    kept_n = np.bincount(member[keep], minlength=starts.size)
+    key_lo = np.searchsorted(kept_member, np.arange(starts.size), side="left")
+    key_hi = np.searchsorted(kept_member, np.arange(starts.size), side="right")
+    centres = keys_to_points(codes, voxel)
+    where = {int(gids[s]): g for g, s in enumerate(starts.tolist())}
+    h = voxel / 2.0
+    views: list[_View] = []
+    for lid, count in zip(present.tolist(), counts.tolist(), strict=True):
+        det = by_id.get(int(lid))
+        g = where.get(int(lid))
+        if det is None or count < rules.min_pixels or g is None:
+            continue
+        if int(kept_n[g]) < rules.min_pixels:
+            continue
+        keys = codes[key_lo[g] : key_hi[g]]
+        c = centres[key_lo[g] : key_hi[g]]
+        lo, hi = c.min(axis=0), c.max(axis=0)
+        box = (float(lo[0]) - h, float(lo[1]) - h, float(lo[2]) - h, float(hi[0]) + h, float(hi[1]) + h, float(hi[2]) + h)
+        views.append((int(keys[0]), det.category, int(lid), int(count), det, keys, c, box))
+    return views
+
+
+def _union(
+    old: InstanceRecord, old_keys: np.ndarray, keys: np.ndarray, pts: np.ndarray, voxel_m: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Sorted keys of ``old`` joined by a detection's ``keys``, and their voxel centres.
+
+    ``np.union1d`` and :func:`keys_to_points` of the union, without re-sorting and
+    re-computing an instance's thousands of voxels for the few a view adds: the new keys
+    are inserted where they sort. (A record's ``points`` are the centres of its ``keys``
+    wherever association made it; a record without keys takes the long way.)
+    """
+    idx = np.searchsorted(old_keys, keys)
+    known = np.zeros(keys.size, bool)
+    inside = idx < old_keys.size
+    known[inside] = old_keys[idx[inside]] == keys[inside]
+    aligned = old.keys is not None and old.points.shape[0] == old_keys.size
+    if known.all():
+        return old_keys, (old.points if aligned else keys_to_points(old_keys, voxel_m))
+    fresh = ~known
+    at = idx[fresh] + np.arange(int(fresh.sum()))  # where each new key lands in the union
+    is_new = np.zeros(old_keys.size + at.size, bool)
+    is_new[at] = True
+    merged = np.empty(is_new.size, np.int64)
+    merged[at], merged[~is_new] = keys[fresh], old_keys
+    if not aligned:
+        return merged, keys_to_points(merged, voxel_m)
+    merged_pts = np.empty((is_new.size, 3), np.float32)
+    merged_pts[at], merged_pts[~is_new] = pts[fresh], old.points
+    return merged, merged_pts
+
 def _bounds_table(instances: dict[int, InstanceRecord]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Ids (ascending) and their box corners as arrays, for vectorized candidate search."""
     ids = sorted(i for i, r in instances.items() if r.bounds is not None)
@@ -332,8 +445,7 @@ def _with_row(ids: np.ndarray, lo: np.ndarray, hi: np.ndarray, gid: int, rec: In
     assert rec.bounds is not None
     b = np.array(rec.bounds, dtype=np.float64)
     k = int(np.searchsorted(ids, gid))
-    if k < ids.size and ids[k] == gid:
-        lo, hi = lo.copy(), hi.copy()
+    if k < ids.size and ids[k] == gid:  # the table is the caller's own: updated in place
         lo[k], hi[k] = b[:3], b[3:]
         return ids, lo, hi
     return np.insert(ids, k, gid), np.insert(lo, k, b[:3], axis=0), np.insert(hi, k, b[3:], axis=0)
@@ -343,10 +455,9 @@ def _meeting(ids: np.ndarray, lo: np.ndarray, hi: np.ndarray, box: tuple[float, 
     """Ids (ascending) of the boxes that meet ``box`` grown by ``margin``."""
     if ids.size == 0:
         return []
-    blo = np.array(box[:3]) - margin
-    bhi = np.array(box[3:]) + margin
-    ok = np.all((lo <= bhi) & (blo <= hi), axis=1)
-    return [int(i) for i in ids[ok]]
+    b = np.array(box)
+    ok = ((lo <= b[3:] + margin) & (b[:3] - margin <= hi)).all(axis=1)
+    return ids[ok].tolist()
 
 
 def merge_pass(
@@ -374,12 +485,20 @@ def merge_pass(
                 if not (_alike(ia.category, ib) or _alike(ib.category, ia)):
                     continue
                 ka, kb = _keys_of(ia, voxel, cache), _keys_of(ib, voxel, cache)
-                small, large = (ka, kb) if ka.size <= kb.size else (kb, ka)
-                ov = overlap(small, large)
+                a_small = ka.size <= kb.size
+                small, large = (ka, kb) if a_small else (kb, ka)
+                ov = overlap(small, large, rules.assoc_merge_reach)
+                how = f"overlap {ov:.2f}"
                 if ov < rules.assoc_merge_overlap:
-                    continue
+                    if rules.assoc_merge_inside <= 0.0 or ov < rules.assoc_min_overlap:
+                        continue
+                    assert ia.bounds is not None and ib.bounds is not None
+                    inside = box_inside(*((ia.bounds, ib.bounds) if a_small else (ib.bounds, ia.bounds)))
+                    if inside < rules.assoc_merge_inside:
+                        continue
+                    how += f", box {inside:.2f} inside"
                 union = np.union1d(ka, kb)
-                ia = _absorb(ia, ib, union, rules, tick, ov)
+                ia = _absorb(ia, ib, union, rules, tick, how)
                 cache[a] = union
                 out[a] = ia
                 del out[b]
@@ -393,7 +512,7 @@ def merge_pass(
     return out, renamed
 
 
-def _absorb(a: InstanceRecord, b: InstanceRecord, keys: np.ndarray, rules: FoldRules, tick: int, ov: float) -> InstanceRecord:
+def _absorb(a: InstanceRecord, b: InstanceRecord, keys: np.ndarray, rules: FoldRules, tick: int, how: str) -> InstanceRecord:
     votes = dict(a.votes)
     for c, w in b.votes:
         votes[c] = round(votes.get(c, 0.0) + w, 6)
@@ -415,7 +534,7 @@ def _absorb(a: InstanceRecord, b: InstanceRecord, keys: np.ndarray, rules: FoldR
         votes=tuple(sorted(votes.items())),
         sources=tuple(sorted((r, li, f, la) for (r, li), (f, la) in srcs.items())),
         merged=tuple(sorted({*a.merged, b.id, *b.merged})),
-        why=_add_why(a, (tick, "engine", b.id, f"merged #{b.id}: overlap {ov:.2f}")),
+        why=_add_why(a, (tick, "engine", b.id, f"merged #{b.id}: {how}")),
         keys=frozen_array(keys),
         seen_from=_add_look(a.seen_from, b.seen_from),
     )

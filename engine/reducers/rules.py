@@ -56,10 +56,15 @@ class FoldRules:
     assoc_track_overlap: float = 0.02
     assoc_track_ticks: int = 20
     #: two instances are merged when this fraction of the smaller's voxels lies within
-    #: one voxel of the other's, and their labels are alike; checked every
+    #: ``assoc_merge_reach`` voxels of the other's, and their labels are alike; checked every
     #: ``assoc_merge_every`` ticks and after every panorama
     assoc_merge_overlap: float = 0.5
     assoc_merge_every: int = 10
+    #: ... or when ``assoc_min_overlap`` of them does and this fraction of the smaller's
+    #: box lies inside the other's: two views of one table, apart by drift (0: off)
+    assoc_merge_inside: float = 0.6
+    #: merges measure the overlap within this many voxels (joins within one)
+    assoc_merge_reach: int = 2
     #: a detection's pixels farther than this (or 3 robust sigmas) from its median depth
     #: are background a bleeding mask took in (``mapping.assoc_depth_band_m``)
     assoc_depth_band_m: float = 0.3
@@ -101,6 +106,9 @@ def rules_from_policy(policy: dict[str, Any], max_rounds: int = FoldRules.max_ro
         assoc_track_ticks=int(_get(policy, m, "assoc_track_ticks", d.assoc_track_ticks)),
         assoc_merge_overlap=float(_get(policy, m, "assoc_merge_overlap", d.assoc_merge_overlap)),
         assoc_merge_every=int(_get(policy, m, "assoc_merge_every", d.assoc_merge_every)),
+        # absent from logs recorded before it: they fold as they ran, without it
+        assoc_merge_inside=float(_get(policy, m, "assoc_merge_inside", 0.0)),
+        assoc_merge_reach=int(_get(policy, m, "assoc_merge_reach", 1)),
         assoc_depth_band_m=float(_get(policy, m, "assoc_depth_band_m", d.assoc_depth_band_m)),
         # absent: the log predates tentative instances, and every detection counted at once
         assoc_confirm_obs=int(_get(policy, m, "assoc_confirm_obs", 1)),

@@ -259,3 +259,112 @@ def test_a_bleeding_mask_leaves_the_instance_box_and_footprint_on_the_object() -
     for t in range(3):
         old = reduce(old, _bleeding_frame("r0", Pose(x=0.1 * t, y=0.0), t))
     assert next(iter(old.instances.values())).bbox[4] > BED[4] + 0.05
+
+
+# ----------------------------------------------------------------------------- merging under drift
+
+
+def _slab(box: tuple[float, ...], step: float = 0.05) -> np.ndarray:
+    """Voxel centres on the top face and the four sides of a box (what views of it leave)."""
+    xs = np.arange(box[0] + step / 2, box[3], step)
+    ys = np.arange(box[1] + step / 2, box[4], step)
+    zs = np.arange(box[2] + step / 2, box[5], step)
+    pts = {(x, y, zs[-1]) for x in xs for y in ys}
+    pts |= {(x, y, z) for x in (xs[0], xs[-1]) for y in ys for z in zs}
+    pts |= {(x, y, z) for y in (ys[0], ys[-1]) for x in xs for z in zs}
+    return np.array(sorted(pts), np.float32)
+
+
+def _record(iid: int, category: str, pts: np.ndarray) -> InstanceRecord:
+    keys = voxel_keys(pts, 0.05)
+    from engine.reducers.association import keys_to_points
+
+    centres = keys_to_points(keys, 0.05)
+    return InstanceRecord(id=iid, category=category, points=centres, n_obs=3, first_tick=0, last_tick=0,
+                          observers=frozenset({"r0"}), bounds=surface_bounds(centres, 0.05), keys=keys, votes=((category, 2.0),))
+
+
+def _merged(instances: list[InstanceRecord], **rules: float) -> list[int]:
+    from engine.reducers.association import merge_pass
+
+    out, _renamed = merge_pass({i.id: i for i in instances}, replace(started().rules, **rules), 10)  # type: ignore[arg-type]
+    return sorted(out)
+
+
+TABLE = (2.0, 0.0, 0.0, 3.2, 0.8, 0.75)
+
+
+def test_two_views_of_one_table_apart_by_drift_merge_within_two_voxels() -> None:
+    """Robot r1 saw the table 8 cm off (its drift): no voxel of its view is within one voxel
+    of r0's, all are within two (``assoc_merge_reach``). A log from before folds with one."""
+    a = _record(1, "table", _slab(TABLE))
+    shifted = _slab(TABLE) + np.array([0.08, 0.08, 0.0], np.float32)
+    b = _record(2, "table", shifted)
+    assert overlap(b.keys, a.keys, 1) < 0.5 <= overlap(b.keys, a.keys, 2)  # type: ignore[arg-type]
+    assert _merged([a, b]) == [1]
+    assert _merged([a, b], assoc_merge_reach=1, assoc_merge_inside=0.0) == [1, 2]
+    old = rules_from_policy({"mapping": {"voxel_m": 0.05}})
+    assert (old.assoc_merge_reach, old.assoc_merge_inside) == (1, 0.0)
+
+
+def test_a_fragment_inside_an_instances_box_merges_on_a_quarter_of_its_voxels() -> None:
+    """A fragment 8 cm off, 25-50 % of its voxels near the table's (below
+    ``assoc_merge_overlap``), 87 % of its box inside the table's: it merges, and it stays
+    apart when less of its box than ``assoc_merge_inside`` would have to be inside."""
+    from engine.reducers.association import box_inside
+
+    a = _record(1, "table", _slab(TABLE))
+    frag = _record(2, "table", _slab((2.4, 0.2, 0.0, 2.8, 0.6, 0.75)) + np.array([0.0, 0.0, 0.08], np.float32))
+    ov = overlap(frag.keys, a.keys, 2)  # type: ignore[arg-type]
+    assert 0.25 <= ov < 0.5
+    assert frag.bounds is not None and a.bounds is not None
+    assert box_inside(frag.bounds, a.bounds) == pytest.approx(0.867, abs=1e-3)
+    assert _merged([a, frag]) == [1]
+    assert _merged([a, frag], assoc_merge_inside=0.0) == [1, 2]
+    assert _merged([a, frag], assoc_merge_inside=0.9) == [1, 2]
+    assert _merged([a, frag], assoc_min_overlap=0.4) == [1, 2]  # the voxels must still meet
+
+
+def test_two_stools_a_hand_apart_stay_two_under_the_wider_merge() -> None:
+    """Same category, 15 cm apart: only their facing sides are within two voxels."""
+    left = _record(1, "stool", _slab((2.0, 0.0, 0.0, 2.4, 0.4, 0.45)))
+    right = _record(2, "stool", _slab((2.55, 0.0, 0.0, 2.95, 0.4, 0.45)))
+    assert _merged([left, right]) == [1, 2]
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    xs=st.lists(st.floats(2.0, 4.0), min_size=1, max_size=4),
+    noise=st.integers(0, 2**31 - 1),
+    bleed=st.booleans(),
+)
+def test_a_frames_views_are_each_detections_own_back_projection(xs: list[float], noise: int, bleed: bool) -> None:
+    """``_views`` (one pass over the frame) gives each detection exactly the voxels that
+    filtering its own pixels by depth (``_depth_inliers``) and voxelizing them gives."""
+    from engine.reducers.association import _depth_inliers, _views, keys_to_points
+    from engine.reducers.geometry import backproject
+
+    boxes = [(i + 1, "box", (x, -1.5 + i * 0.8, 0.0, x + 0.5, -1.1 + i * 0.8, 0.4 + 0.1 * i)) for i, x in enumerate(xs)]
+    f = frame("r0", Pose(x=0.0, y=0.0), boxes)
+    rng = np.random.default_rng(noise)
+    depth = f.depth.astype(np.int64) + rng.integers(-40, 40, f.depth.shape) * (f.depth > 0)
+    mask = f.mask.copy()
+    if bleed:  # a few background pixels carry the first box's id
+        mask[rng.integers(0, mask.shape[0], 30), rng.integers(0, mask.shape[1], 30)] = 1
+    depth = np.clip(depth, 0, 65535).astype(np.uint16)
+    rules = started().rules
+    views = _views(depth, mask, f.detections, f.camera, f.pose, rules) or []
+    got = {lid: keys for _k, _c, lid, _n, _d, keys, _p, _b in views}
+    for lid, _cat, _box in boxes:
+        pts, pix = backproject(depth, f.camera, f.pose, mask=mask == lid, stride=rules.pixel_stride)
+        if pts.shape[0] < rules.min_pixels:
+            assert lid not in got
+            continue
+        keep = _depth_inliers(depth[pix[:, 0], pix[:, 1]].astype(np.float64) / 1000.0, rules)
+        if int(keep.sum()) < rules.min_pixels:
+            assert lid not in got
+            continue
+        want = voxel_keys(pts[keep], rules.voxel_m)
+        assert np.array_equal(got[lid], want)
+    for _k, _c, _lid, _n, _d, keys, pts_, _b in views:
+        assert np.array_equal(pts_, keys_to_points(keys, rules.voxel_m))
