@@ -21,7 +21,6 @@ from corelnav import choices
 from corelnav.errors import CheckFailed, Group, UserError, interruptible
 from corelnav.extras import require
 from corelnav.viz.live import ViewTarget, view_option, watch
-from engine.version import ENGINE_VERSION
 
 if TYPE_CHECKING:
     from engine.mission import Mission
@@ -63,9 +62,19 @@ def configure_logging(verbosity: int) -> None:
     logger.setLevel(_LEVELS[min(max(verbosity, 0), len(_LEVELS) - 1)])
 
 
+def _print_version(ctx: click.Context, _param: click.Parameter, value: bool) -> None:
+    """``--version``: the engine version, read only when asked (the lookup costs start-up time)."""
+    if not value or ctx.resilient_parsing:
+        return
+    from engine.version import ENGINE_VERSION
+
+    click.echo(f"corelnav {ENGINE_VERSION}")
+    ctx.exit()
+
+
 @click.group(cls=Group, name="corelnav", context_settings={"help_option_names": ["-h", "--help"]})
-@click.version_option(ENGINE_VERSION, "--version", prog_name="corelnav", message="%(prog)s %(version)s",
-                      help="Print the version (the installed package's) and exit.")
+@click.option("--version", is_flag=True, expose_value=False, is_eager=True, callback=_print_version,
+              help="Print the version (the installed package's) and exit.")
 @click.option("--debug", is_flag=True, help="Show the traceback of an error, bad input included, instead of one line.")
 @click.option("-v", "--verbose", count=True,
               help="Log to stderr: -v at INFO (mission start and end, the robot bridge), -vv at DEBUG.")

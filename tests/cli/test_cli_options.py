@@ -60,6 +60,23 @@ def test_version_is_the_package_metadata_version() -> None:
     assert _from_source_tree() == expected
 
 
+def test_help_does_not_pay_for_the_version_lookup() -> None:
+    """``--help`` imports neither ``engine.version`` nor ``importlib.metadata`` (about 80 ms of
+    start-up); ``--version`` reads the version when asked (benchmarks/startup.py times both)."""
+    code = (
+        "import sys\n"
+        "from corelnav.cli import main\n"
+        "try:\n"
+        "    main(sys.argv[1:], prog_name='corelnav')\n"
+        "except SystemExit:\n"
+        "    pass\n"
+        "print(sorted(m for m in ('engine.version', 'importlib.metadata') if m in sys.modules), file=sys.stderr)\n"
+    )
+    for args, want in ((["--help"], "[]"), (["--version"], "['engine.version', 'importlib.metadata']")):
+        p = subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True, cwd=ROOT, timeout=60)
+        assert p.stderr.strip().splitlines()[-1] == want, (args, p.stderr)
+
+
 # --------------------------------------------------------------------------- choices
 
 
