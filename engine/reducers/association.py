@@ -82,9 +82,13 @@ def voxel_keys(points: np.ndarray, voxel_m: float) -> np.ndarray:
     """Sorted unique int64 keys of the voxels holding ``points``."""
     if points.shape[0] == 0:
         return np.zeros(0, np.int64)
+    return np.unique(_codes(points, voxel_m))
+
+
+def _codes(points: np.ndarray, voxel_m: float) -> np.ndarray:
+    """The int64 key of each point's voxel (unsorted, with repeats)."""
     k = np.floor(points.astype(np.float64) / voxel_m).astype(np.int64) + _OFF
-    codes = (k[:, 0] << _SHIFT_X) + (k[:, 1] << _SHIFT_Y) + k[:, 2]
-    return np.unique(codes)
+    return (k[:, 0] << _SHIFT_X) + (k[:, 1] << _SHIFT_Y) + k[:, 2]
 
 
 def keys_to_points(keys: np.ndarray, voxel_m: float) -> np.ndarray:
@@ -373,8 +377,7 @@ def _views(
     band = np.maximum(rules.assoc_depth_band_m, 3.0 * 1.4826 * mad)
     keep = dev <= band[member]
     # voxel keys of the kept points, sorted and unique within each group
-    k = np.floor(pts[keep].astype(np.float64) / voxel).astype(np.int64) + _OFF
-    codes = (k[:, 0] << _SHIFT_X) + (k[:, 1] << _SHIFT_Y) + k[:, 2]
+    codes = _codes(pts[keep], voxel)
     kept_member = member[keep]
     o = np.lexsort((codes, kept_member))
     codes, kept_member = codes[o], kept_member[o]
@@ -385,7 +388,6 @@ def _views(
     key_hi = np.searchsorted(kept_member, np.arange(starts.size), side="right")
     centres = keys_to_points(codes, voxel)
     where = {int(gids[s]): g for g, s in enumerate(starts.tolist())}
-    h = voxel / 2.0
     views: list[_View] = []
     for lid, count in zip(present.tolist(), counts.tolist(), strict=True):
         det = by_id.get(int(lid))
@@ -396,9 +398,7 @@ def _views(
             continue
         keys = codes[key_lo[g] : key_hi[g]]
         c = centres[key_lo[g] : key_hi[g]]
-        lo, hi = c.min(axis=0), c.max(axis=0)
-        box = (float(lo[0]) - h, float(lo[1]) - h, float(lo[2]) - h, float(hi[0]) + h, float(hi[1]) + h, float(hi[2]) + h)
-        views.append((int(keys[0]), det.category, int(lid), int(count), det, keys, c, box))
+        views.append((int(keys[0]), det.category, int(lid), int(count), det, keys, c, surface_bounds(c, voxel)))
     return views
 
 
