@@ -21,6 +21,15 @@ between    target centre projects onto the open segment between the two supports
            within ``BETWEEN_LATERAL`` (0.6) + half the target's smaller side of that
            segment, and each support is within ``BETWEEN_MAX_GAP`` (2.0) of the target
 =========  ==============================================================================
+
+``slack`` (metres, default 0) widens the vertical tolerances of ``on``, ``under`` and
+``above`` for boxes that are known only to a resolution: a box of voxels
+``resolution_m`` on a side stands a surface anywhere within a voxel of where it reads,
+so two surfaces that touch read a gap of 0 or -1 voxel (either bound can land in the
+next voxel). With 5 cm voxels that is exactly ``-VERTICAL_TOL``, where rounding decides;
+``slack = resolution_m / 2`` passes it, while a gap of -2 voxels (a lamp on a nightstand
+10 cm below the top of the bed beside it) still fails. The ground truth, from exact
+boxes, uses none.
 """
 
 from __future__ import annotations
@@ -82,20 +91,20 @@ def next_to(t: Box, s: Box) -> bool:
     return footprint_gap(t, s) <= NEXT_TO_GAP and z_overlap
 
 
-def on(t: Box, s: Box) -> bool:
+def on(t: Box, s: Box, slack: float = 0.0) -> bool:
     cx, cy = t.center_xy
     inside = s.xmin <= cx <= s.xmax and s.ymin <= cy <= s.ymax
-    return abs(t.zmin - s.zmax) <= ON_Z_TOL and inside
+    return abs(t.zmin - s.zmax) <= ON_Z_TOL + slack and inside
 
 
-def under(t: Box, s: Box) -> bool:
+def under(t: Box, s: Box, slack: float = 0.0) -> bool:
     gap = s.zmin - t.zmax
-    return gap >= -VERTICAL_TOL and gap <= VERTICAL_MAX_GAP and footprints_overlap(t.grown(VERTICAL_MARGIN), s)
+    return gap >= -(VERTICAL_TOL + slack) and gap <= VERTICAL_MAX_GAP and footprints_overlap(t.grown(VERTICAL_MARGIN), s)
 
 
-def above(t: Box, s: Box) -> bool:
+def above(t: Box, s: Box, slack: float = 0.0) -> bool:
     gap = t.zmin - s.zmax
-    return gap >= -VERTICAL_TOL and gap <= VERTICAL_MAX_GAP and footprints_overlap(s.grown(VERTICAL_MARGIN), t)
+    return gap >= -(VERTICAL_TOL + slack) and gap <= VERTICAL_MAX_GAP and footprints_overlap(s.grown(VERTICAL_MARGIN), t)
 
 
 def between(t: Box, s1: Box, s2: Box) -> bool:
@@ -115,15 +124,22 @@ def between(t: Box, s1: Box, s2: Box) -> bool:
     return footprint_gap(t, s1) <= BETWEEN_MAX_GAP and footprint_gap(t, s2) <= BETWEEN_MAX_GAP
 
 
-def holds(predicate: str, target: Box, supports: tuple[Box, ...]) -> bool:
-    """Evaluate ``predicate(target, supports)``; arity is checked by the caller."""
+def holds(predicate: str, target: Box, supports: tuple[Box, ...], slack: float = 0.0) -> bool:
+    """Evaluate ``predicate(target, supports)``; arity is checked by the caller.
+
+    ``slack`` widens the vertical tolerances (``on``, ``under``, ``above``) for boxes known
+    to a resolution (see the module's docstring); the horizontal predicates ignore it.
+    """
     if predicate == "between":
         if len(supports) != 2:
             raise ValueError("between takes exactly two supports")
         return between(target, supports[0], supports[1])
     if len(supports) != 1:
         raise ValueError(f"{predicate} takes exactly one support")
-    fn = {"near": near, "next_to": next_to, "on": on, "under": under, "above": above}.get(predicate)
+    if predicate in ("on", "under", "above"):
+        vertical = {"on": on, "under": under, "above": above}[predicate]
+        return vertical(target, supports[0], slack)
+    fn = {"near": near, "next_to": next_to}.get(predicate)
     if fn is None:
         raise ValueError(f"unknown predicate {predicate!r}")
     return fn(target, supports[0])

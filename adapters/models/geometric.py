@@ -13,6 +13,10 @@ caches ``P_j`` of Eq. 6):
   (ties: ascending ids) -> YES; if none satisfies -> NO, reporting the closest binding;
 * the overall answer is YES iff every clause is YES, NO if any clause is NO, and
   UNCERTAIN otherwise (or when the target is missing from the evidence).
+
+When the request states ``resolution_m`` (the side of the voxels the rows' boxes are
+made of), the vertical tests allow half of it more (``relations``' ``slack``): two
+surfaces that touch read up to one voxel apart.
 """
 
 from __future__ import annotations
@@ -33,7 +37,13 @@ def _box(row: dict[str, Any]) -> Box:
 
 
 def judge_clause(
-    predicate: str, supports: tuple[str, ...], target: Box, boxes: dict[int, Box], cats: dict[int, str], target_id: int
+    predicate: str,
+    supports: tuple[str, ...],
+    target: Box,
+    boxes: dict[int, Box],
+    cats: dict[int, str],
+    target_id: int,
+    slack: float = 0.0,
 ) -> tuple[str, list[int]]:
     """(verdict, support ids) of one clause over the evidence instances."""
     pools = [sorted(i for i, c in cats.items() if c == cat and i != target_id) for cat in supports]
@@ -50,7 +60,7 @@ def judge_clause(
         key = (round(gap, 6), tuple(ids))
         if best_any is None or key < best_any:
             best_any = key
-        if holds(predicate, target, tuple(boxes[i] for i in ids)) and (best_yes is None or key < best_yes):
+        if holds(predicate, target, tuple(boxes[i] for i in ids), slack) and (best_yes is None or key < best_yes):
             best_yes = key
     if best_yes is not None:
         return "YES", list(best_yes[1])
@@ -66,13 +76,16 @@ def verify(payload: dict[str, Any]) -> dict[str, Any]:
     rows = list(payload.get("instances", []))
     boxes = {int(r["id"]): _box(r) for r in rows}
     cats = {int(r["id"]): str(r["category"]) for r in rows}
+    resolution = float(payload.get("resolution_m", 0.0))
+    if not 0.0 <= resolution <= 1.0:  # also NaN
+        raise ValueError(f"resolution_m {resolution!r} is not a voxel side in [0, 1] m")
     clauses: list[dict[str, Any]] = []
     target = boxes.get(target_id)
     for cl in task.clauses:
         if target is None:
             verdict, ids = "UNCERTAIN", list[int]()
         else:
-            verdict, ids = judge_clause(cl.predicate, cl.supports, target, boxes, cats, target_id)
+            verdict, ids = judge_clause(cl.predicate, cl.supports, target, boxes, cats, target_id, resolution / 2.0)
         clauses.append({"rho": cl.rho, "support_ids": ids, "verdict": verdict})
     verdicts = [c["verdict"] for c in clauses]
     if target is None:

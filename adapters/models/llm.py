@@ -338,6 +338,9 @@ def verify_messages(payload: Mapping[str, Any]) -> list[dict[str, Any]]:
     ]
     for cl in task.clauses:
         lines.append(f"- rho={cl.rho}: {cl.predicate}({task.target}, {', '.join(cl.supports)})")
+    res = payload.get("resolution_m")
+    if isinstance(res, (int, float)) and res > 0:
+        lines.append(f"Boxes are made of {float(res):g} m voxels: each face is known to one voxel, and surfaces that touch read up to one voxel apart.")
     lines.append("Instances (id, category, bbox, z_range):")
     for r in payload.get("instances", []):
         lines.append(f"- {r['id']} {r['category']} bbox={r['bbox']} z={r.get('z_range')}{' [TARGET]' if r.get('target') else ''}")

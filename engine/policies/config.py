@@ -131,6 +131,12 @@ class VerifyConfig(Section):
         "boxes do); centres alone make every box a voxel short and passed under(bed, lamp) for a lamp on a nightstand "
         "beside the bed. Logs recorded before it replay with false",
     )
+    send_resolution: bool = Field(
+        True,
+        description="the request states the rows' voxel side (resolution_m); the geometric verifier then allows half a "
+        "voxel more in its vertical tests, for surfaces that touch read a voxel apart (a lamp on a cabinet failed "
+        "under(cabinet, lamp) at exactly VERTICAL_TOL). Logs recorded before it replay with false",
+    )
 
 
 class TargetConfig(Section):
@@ -142,6 +148,15 @@ class TargetConfig(Section):
     )
     arrive_m: float = Field(0.25, gt=0.0, description="> the follower's 0.2 m reach radius, so an arrived robot closes")
     samples: int = Field(24, ge=4)
+    final_heading_tol_deg: float = Field(
+        20.0,
+        gt=0.0,
+        le=90.0,
+        description="a final step toward the target turns (30-degree primitives) only while the bearing is more than this "
+        "off, i.e. when a turn brings it closer by over 10 degrees. At exactly half a turn (15, logs before it) a robot "
+        "turned left and right for 490 ticks: its estimated position moved a little with each turn (camera offset, the "
+        "target's box growing), so the bearing read +16 degrees after one turn and -16 after the next",
+    )
 
 
 class PlanningConfig(Section):
@@ -266,7 +281,11 @@ def parse_set_options(items: tuple[str, ...] | list[str]) -> dict[str, str]:
 
 #: settings added after logs were recorded without them, with the value those logs ran under:
 #: a logged config that lacks one rebuilds the policy that made it (:func:`logged_config`)
-ABSENT_IN_OLD_LOGS: dict[tuple[str, str], Any] = {("verify", "surface_rows"): False}
+ABSENT_IN_OLD_LOGS: dict[tuple[str, str], Any] = {
+    ("verify", "surface_rows"): False,
+    ("verify", "send_resolution"): False,
+    ("target", "final_heading_tol_deg"): 15.0,
+}
 
 
 def logged_config(config: dict[str, Any]) -> PolicyConfig:

@@ -124,6 +124,9 @@ class Evidence:
     aggregated: bool
     rois: tuple[ROI, ...]
     rows: tuple[dict[str, Any], ...]
+    #: the side of the voxels the rows' boxes are made of (``rules.voxel_m``): a box's
+    #: faces are known to this resolution (``relations``' ``slack``)
+    resolution_m: float = 0.0
 
     def categories(self) -> dict[int, str]:
         return {int(r["id"]): str(r["category"]) for r in self.rows}
@@ -205,7 +208,7 @@ def build_evidence(
         if pts.shape[0] < MIN_POINTS and not (iid == target_id and pts.shape[0] > 0):
             continue
         rows.append(_row(iid, inst.category, pts, iid == target_id, grow_m))
-    return Evidence(task, int(target_id), tuple(nodes), aggregated, rois, tuple(rows))
+    return Evidence(task, int(target_id), tuple(nodes), aggregated, rois, tuple(rows), float(state.rules.voxel_m))
 
 
 # ----------------------------------------------------------------------------- rendering

@@ -72,9 +72,9 @@ CARRIER_MIN_Z = 0.2
 #: must stay close enough to the target itself that stopping anywhere within arrive_m of
 #: it, with two cells of rasterization error, is still inside this distance
 SUCCESS_M = 1.0
-#: the simulator's forward primitive and heading tolerance (a final step is one of them)
+#: the primitives (the simulator's and the bridge's): a final step is one of them; a final
+#: step turns while the bearing is more than ``target.final_heading_tol_deg`` off
 STEP_M = 0.25
-HEADING_TOL = math.radians(15.0)
 UNREACHABLE = 1e9
 
 
@@ -401,7 +401,7 @@ def _step_toward(state: MissionState, cfg: PolicyConfig, robot: RobotState, inst
     if not occ.inside(r, c) or not trav[r, c]:
         return None
     err = math.atan2(math.sin(bearing - robot.pose.yaw), math.cos(bearing - robot.pose.yaw))
-    if abs(err) > HEADING_TOL:
+    if abs(err) > math.radians(cfg.target.final_heading_tol_deg):
         action = "turn_left" if err > 0 else "turn_right"
     else:
         action = "forward"

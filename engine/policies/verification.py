@@ -66,8 +66,15 @@ KIND: RequestKind = "verify_relation"
 # ----------------------------------------------------------------------------- payloads
 
 
-def request_payload(state: MissionState, ev: Evidence, send_image: bool, image_px: int) -> dict[str, Any]:
-    """The ``verify_relation`` request: task, target, instance table, ROI, image, flag."""
+def request_payload(
+    state: MissionState, ev: Evidence, send_image: bool, image_px: int, send_resolution: bool = True
+) -> dict[str, Any]:
+    """The ``verify_relation`` request: task, target, instance table, ROI, image, flag.
+
+    ``send_resolution`` adds ``resolution_m``, the voxel side the rows' boxes are made of,
+    so that a verifier reads a touching pair (a gap of one voxel) as touching; false only
+    for logs recorded before it (their requests lack the key).
+    """
     payload: dict[str, Any] = {
         "task": ev.task.model_dump(mode="json"),
         "target_id": ev.target_id,
@@ -75,6 +82,8 @@ def request_payload(state: MissionState, ev: Evidence, send_image: bool, image_p
         "roi": ev.roi_dict(),
         "aggregated": ev.aggregated,
     }
+    if send_resolution:
+        payload["resolution_m"] = ev.resolution_m
     if send_image:
         payload["image_png_b64"] = png_b64(render_evidence(state, ev, image_px))
     return payload
@@ -281,7 +290,7 @@ def verification_step(
     budget = cfg.verify.max_requests_per_tick - _requests_this_tick(s)
     for plan in schedule(s, cfg.verify, priority)[: max(budget, 0)]:
         ev = evidence_for(s, plan, cfg)
-        payload = request_payload(s, ev, cfg.verify.send_image, cfg.verify.image_px)
+        payload = request_payload(s, ev, cfg.verify.send_image, cfg.verify.image_px, cfg.verify.send_resolution)
         refs = {"task": plan.task, "target_id": plan.target_id, "nodes": list(plan.nodes), "aggregated": plan.aggregated}
         emit(model_request(s, KIND, payload, refs=refs))  # folded: the next one gets a fresh id
     return out

@@ -47,3 +47,16 @@ def test_a_log_from_before_surface_rows_replays_with_centres_rows() -> None:
     assert "surface_rows" not in events[0].policy["verify"]
     assert policy_from_log(events[0].preset, events[0].policy).config.verify.surface_rows is False
     assert PolicyConfig().verify.surface_rows is True
+
+
+def test_every_setting_newer_than_a_log_rebuilds_at_the_value_the_log_ran_under() -> None:
+    """A logged config lacking a setting gets ``ABSENT_IN_OLD_LOGS``'s value, not today's default."""
+    from engine.policies.config import ABSENT_IN_OLD_LOGS, PolicyConfig, logged_config
+
+    today = PolicyConfig().model_dump(mode="json")
+    for (section, key), old in ABSENT_IN_OLD_LOGS.items():
+        assert today[section][key] != old, f"{section}.{key}: the entry is only needed when the default changed"
+        config = {s: dict(v) if isinstance(v, dict) else v for s, v in today.items()}
+        del config[section][key]
+        assert getattr(getattr(logged_config(config), section), key) == old
+        assert getattr(getattr(logged_config(today), section), key) == today[section][key]  # a logged value stands

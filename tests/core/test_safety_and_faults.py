@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from core_doubles import wall_mission
 
@@ -102,6 +104,13 @@ def test_a_robot_short_of_the_success_distance_steps_toward_its_target_then_clos
     assert step.kind == "action" and step.action == "forward"
     facing_away = _assigned_state(0.95, yaw=3.1)
     assert final_steps(facing_away, cfg)[0].action in ("turn_left", "turn_right")
+    # the bearing 16 degrees to either side (just past half a turn): a turn would leave it
+    # 14 degrees to the other side, where a moved estimate read 16 again: step forward
+    for side in (-1.0, 1.0):
+        assert final_steps(_assigned_state(0.95, yaw=side * math.radians(16.0)), cfg)[0].action == "forward"
+    assert final_steps(_assigned_state(0.95, yaw=math.radians(25.0)), cfg)[0].action == "turn_right"
+    half_turn = PolicyConfig.model_validate({"target": {"final_heading_tol_deg": 15.0}})  # logs before the setting
+    assert final_steps(_assigned_state(0.95, yaw=math.radians(16.0)), half_turn)[0].action == "turn_right"
     stepped = _assigned_state(1.2)  # one step later: 0.8 m from the footprint
     assert final_steps(stepped, cfg) == []
     (closed,) = arrivals(stepped, cfg)

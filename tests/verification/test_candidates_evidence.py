@@ -110,6 +110,38 @@ def test_lamp_on_a_nightstand_beside_the_bed_is_not_above_the_bed() -> None:
     assert answer(False) == "YES"  # the old centres' boxes: the false YES
 
 
+def test_a_lamp_standing_on_a_cabinet_is_above_it_although_its_boxes_meet_a_voxel_deep() -> None:
+    """A lamp on a cabinet whose top points fall in the next voxel up: the rows meet 5 cm deep.
+
+    Touching surfaces read a gap of 0 or -1 voxel (each bound can land in the next voxel),
+    and -1 voxel is exactly ``VERTICAL_TOL``. The request states the rows' resolution
+    (``verify.send_resolution``) and the geometric verifier allows half a voxel more: YES.
+    Without it (logs recorded before) the verdict is NO, as it was in a realistic episode.
+    """
+    from adapters.models.geometric import verify
+
+    under = TaskSpec(id="t0", text="the cabinet under a lamp", target="cabinet", clauses=(Clause(rho="c0", predicate="under", supports=("lamp",)),))
+    above = TaskSpec(id="t1", text="the lamp above a cabinet", target="lamp", clauses=(Clause(rho="c0", predicate="above", supports=("cabinet",)),))
+    on = TaskSpec(id="t2", text="the lamp on a cabinet", target="lamp", clauses=(Clause(rho="c0", predicate="on", supports=("cabinet",)),))
+    # its top is 0.85 m; its top points fall in the voxel [0.85, 0.90) (depth noise). In
+    # floats 0.85 - 0.90 is a hair below -0.05, so without the slack the test fails
+    cabinet = inst(10, "cabinet", (3.0, 3.0, 0.0, 3.6, 3.5, 0.90))
+    lamp = inst(1, "lamp", (3.1, 3.1, 0.85, 3.4, 3.4, 1.2))
+    s = make_state([under, above, on], [cabinet, lamp], [node(0, 3.3, 5.5, {10, 1})])
+
+    def answer(task: TaskSpec, target: int, send_resolution: bool) -> str:
+        ev = build_evidence(s, task, target, (0,), False, 4.0)
+        boxes = ev.boxes()
+        assert math.isclose(boxes[1].zmin - boxes[10].zmax, -0.05, abs_tol=1e-9)  # one voxel deep
+        return str(verify(request_payload(s, ev, False, 64, send_resolution))["answer"])
+
+    assert answer(under, 10, True) == "YES"
+    assert answer(above, 1, True) == "YES"
+    assert answer(under, 10, False) == "NO"  # rounding at exactly -VERTICAL_TOL
+    assert answer(on, 1, True) == "YES"
+    assert request_payload(s, build_evidence(s, under, 10, (0,), False, 4.0), False, 64)["resolution_m"] == 0.05
+
+
 def test_aggregate_uses_live_points_and_union_of_rois() -> None:
     s = scene()
     agg = build_evidence(s, TASK, 10, (0, 1), True, 4.0)
@@ -140,7 +172,8 @@ def test_evidence_and_render_are_deterministic() -> None:
     png = cv2.imdecode(np.frombuffer(base64.b64decode(p1["image_png_b64"]), np.uint8), cv2.IMREAD_COLOR)
     assert png is not None
     assert np.array_equal(png[:, :, ::-1], img1)
-    assert set(p1) == {"task", "target_id", "instances", "roi", "aggregated", "image_png_b64"}
+    assert set(p1) == {"task", "target_id", "instances", "roi", "aggregated", "resolution_m", "image_png_b64"}
+    assert "resolution_m" not in request_payload(s, a, True, 256, send_resolution=False)  # as logs before it asked
     assert "image_png_b64" not in request_payload(s, a, False, 256)
 
 
