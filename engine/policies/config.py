@@ -148,6 +148,20 @@ class TargetConfig(Section):
     )
     arrive_m: float = Field(0.25, gt=0.0, description="> the follower's 0.2 m reach radius, so an arrived robot closes")
     samples: int = Field(24, ge=4)
+    success_margin_m: float = Field(
+        0.1,
+        ge=0.0,
+        le=0.5,
+        description="a robot closes on its target this much inside the success distance (1.0 m less two cells) of the "
+        "observed footprint: the map is off the world by the localization error. With none (logs before it), four "
+        "realistic-noise episodes closed 1.00-1.08 m from the true object, believing they were 0.9 m from it",
+    )
+    footprint_above_floor: bool = Field(
+        True,
+        description="a target's footprint (approach poses, the distance a robot closes at) is drawn from its points above "
+        "the floor band (mapping.obstacle_z_min_m) when it has any: a mask bled onto the rug under a bed stretched the "
+        "bed's footprint 0.45 m toward the robot, which closed 1.07 m from the bed. Logs before it replay with false",
+    )
     final_heading_tol_deg: float = Field(
         20.0,
         gt=0.0,
@@ -285,6 +299,8 @@ ABSENT_IN_OLD_LOGS: dict[tuple[str, str], Any] = {
     ("verify", "surface_rows"): False,
     ("verify", "send_resolution"): False,
     ("target", "final_heading_tol_deg"): 15.0,
+    ("target", "success_margin_m"): 0.0,
+    ("target", "footprint_above_floor"): False,
 }
 
 

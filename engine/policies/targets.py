@@ -12,7 +12,7 @@ sectors), the one closest to the middle of the band. Then::
 
 over the poses the robot can reach, preferring a pose *inside the success distance* of
 the target (its distance to the target's own footprint at most ``SUCCESS_M`` less two
-cells, what ``arrivals`` accepts) whenever one is reachable, on the ``clearance_m`` grid
+cells and ``success_margin_m`` for the localization error, what ``arrivals`` accepts) whenever one is reachable, on the ``clearance_m`` grid
 or else on the ``clearance_min_m`` one; when none is, the pose nearest the target (to
 the cell), then the cheapest (:func:`_choose`). The Hungarian algorithm
 (``scipy.optimize.linear_sum_assignment``) minimizes the total cost over reachable
@@ -31,7 +31,7 @@ them, for a flat target whose detections were all made from one side
 between.
 
 A target on a carrier (a pillow on a bed) is judged by its own footprint: the band cells
-within ``SUCCESS_M - arrive_m`` (less two cells) of the target; else the traversable
+within ``SUCCESS_M - arrive_m`` (less two cells and the margin) of the target; else the traversable
 cells that close to it however near the carrier, where the map has the carrier as an
 obstacle (the traversability grid keeps the robot clear of it; ``approach_min_m`` still
 holds from footprint cells the map has as free); else the cells nearest the target (per
@@ -100,10 +100,34 @@ def carrier_of(state: MissionState, target_id: int) -> int | None:
     return best[1] if best else None
 
 
-def footprint_cells(occ: OccupancyMap, insts: list[InstanceRecord]) -> tuple[np.ndarray, np.ndarray]:
+def standing_points(inst: InstanceRecord, floor_z: float | None) -> np.ndarray:
+    """The instance's points (``core_points``) above the floor band, or all for a flat object.
+
+    A mask that bleeds onto the floor (the rug under a bed, the floor before a table) adds
+    points at floor height that the depth filter keeps, for they lie at the object's own
+    depth; they stretch the footprint toward the robot. In a realistic-noise episode a
+    bed's footprint reached 0.45 m past its edge over the rug beneath it, and the robot
+    closed 1.07 m from the bed believing itself 0.68 m away. An object stands where its
+    sides and top are: voxel centres from ``floor_z`` (the map's ``obstacle_z_min_m``) up.
+    A rug, with nothing above it, keeps all; ``None`` (logs before it) keeps all.
+    """
+    core = inst.core_points
+    if floor_z is None or core.shape[0] == 0:
+        return core
+    above = core[:, 2] >= floor_z
+    if bool(above.all()) or not bool(above.any()):
+        return core
+    return core[above]
+
+
+def _floor_z(state: MissionState, cfg: TargetConfig) -> float | None:
+    return state.rules.obstacle_z_min_m if cfg.footprint_above_floor else None
+
+
+def footprint_cells(occ: OccupancyMap, insts: list[InstanceRecord], floor_z: float | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(rows, cols) of the cells covered by the instances' point caches (inside their boxes:
-    ``InstanceRecord.core_points``)."""
-    pts = np.concatenate([i.core_points[:, :2].astype(np.float64) for i in insts])
+    ``InstanceRecord.core_points``; above ``floor_z``: :func:`standing_points`)."""
+    pts = np.concatenate([standing_points(i, floor_z)[:, :2].astype(np.float64) for i in insts])
     rows = np.floor((pts[:, 1] - occ.origin_y) / occ.resolution).astype(np.int64)
     cols = np.floor((pts[:, 0] - occ.origin_x) / occ.resolution).astype(np.int64)
     ok = (rows >= 0) & (rows < occ.shape[0]) & (cols >= 0) & (cols < occ.shape[1])
@@ -127,7 +151,8 @@ def approach_set(state: MissionState, target_id: int, trav: np.ndarray, cfg: Tar
     carrier = carrier_of(state, target_id)
     if carrier is not None:
         insts.append(state.instances[carrier])
-    fr, fc = footprint_cells(occ, insts)
+    floor_z = state.rules.obstacle_z_min_m if cfg.footprint_above_floor else None
+    fr, fc = footprint_cells(occ, insts, floor_z)
     if fr.size == 0:
         return Approach((), ())
     pad = int(math.ceil(cfg.approach_max_m / occ.resolution)) + 2
@@ -143,9 +168,9 @@ def approach_set(state: MissionState, target_id: int, trav: np.ndarray, cfg: Tar
     if carrier is not None:
         # the pose must also be near the target itself (the success test is the target's)
         own = np.zeros_like(foot)
-        tr, tc = footprint_cells(occ, insts[:1])
+        tr, tc = footprint_cells(occ, insts[:1], floor_z)
         own[tr - r0, tc - c0] = True
-        reach = SUCCESS_M - cfg.arrive_m - 2.0 * occ.resolution
+        reach = SUCCESS_M - cfg.arrive_m - 2.0 * occ.resolution - cfg.success_margin_m
         own_dist = ndimage.distance_transform_edt(~own) * occ.resolution
         # the band without its lower bound where the footprint is an obstacle on the map
         # (trav keeps the robot clear of it); approach_min_m still holds from footprint
@@ -223,9 +248,14 @@ def _choose(a: Approach, d: np.ndarray, tier: int, inside_m: float, res: float) 
     return out
 
 
-def _inside_m(state: MissionState) -> float:
+def _inside_m(state: MissionState, cfg: TargetConfig) -> float:
+    """How near the target's observed footprint counts as inside the success distance.
+
+    ``SUCCESS_M`` less two cells (the footprint is rasterized) and less
+    ``success_margin_m``, for the map may be off the world by the localization error.
+    """
     res = state.occupancy.resolution if state.occupancy is not None else 0.075
-    return SUCCESS_M - 2.0 * res
+    return SUCCESS_M - 2.0 * res - cfg.success_margin_m
 
 
 def _holding(state: MissionState) -> set[str]:
@@ -279,7 +309,7 @@ def _fill(
     occ = state.occupancy
     assert occ is not None
     trav = cache.traversable(occ, clearance)
-    inside_m = _inside_m(state)
+    inside_m = _inside_m(state, cfg.target)
     sets = {
         j: approach_set(state, int(t.instance), trav, cfg.target)
         for j, t in enumerate(tasks)
@@ -338,7 +368,7 @@ def reapproach(state: MissionState, cfg: PolicyConfig, task_id: str, robot_id: s
     robot = state.robot(robot_id)
     cache = cache if cache is not None else PlanCache()
     pc = cfg.planning
-    inside_m = _inside_m(state)
+    inside_m = _inside_m(state, cfg.target)
     found: tuple[PoseKey, Waypoint, float] | None = None
     for tier, clearance in enumerate((pc.clearance_m, pc.clearance_min_m)):
         if found is not None and (found[0][0] == 0 or clearance >= pc.clearance_m):
@@ -357,9 +387,17 @@ def reapproach(state: MissionState, cfg: PolicyConfig, task_id: str, robot_id: s
     return TargetAssigned(tick=state.tick, task=task_id, robot=robot_id, instance=int(task.instance), approach=found[1], cost=round(found[2], 4))
 
 
-def target_gap(state: MissionState, robot: RobotState, instance: int) -> float:
-    """Planar distance from the robot to the observed footprint of ``instance``."""
-    b = state.instances[instance].bbox
+def target_gap(state: MissionState, robot: RobotState, instance: int, floor_z: float | None = None) -> float:
+    """Planar distance from the robot to the observed footprint of ``instance`` (its box;
+    with ``floor_z``, the box of its :func:`standing_points`)."""
+    inst = state.instances[instance]
+    b = inst.bbox
+    if floor_z is not None:
+        pts = standing_points(inst, floor_z)
+        if pts.shape[0] != inst.core_points.shape[0]:
+            h = state.rules.voxel_m / 2.0
+            lo, hi = pts.min(axis=0).astype(np.float64) - h, pts.max(axis=0).astype(np.float64) + h
+            b = (float(lo[0]), float(lo[1]), float(lo[2]), float(hi[0]), float(hi[1]), float(hi[2]))
     dx = max(b[0] - robot.pose.x, 0.0, robot.pose.x - b[3])
     dy = max(b[1] - robot.pose.y, 0.0, robot.pose.y - b[4])
     return math.hypot(dx, dy)
@@ -384,8 +422,7 @@ def on_seen_side(state: MissionState, robot: RobotState, instance: int) -> bool:
 
 
 def _reach(state: MissionState, cfg: PolicyConfig) -> float:
-    res = state.occupancy.resolution if state.occupancy is not None else 0.075
-    return SUCCESS_M - 2.0 * res
+    return _inside_m(state, cfg.target)
 
 
 def _step_toward(state: MissionState, cfg: PolicyConfig, robot: RobotState, instance: int) -> CommandIssued | None:
@@ -428,7 +465,7 @@ def arrivals(state: MissionState, cfg: PolicyConfig) -> list[TaskClosed]:
             continue
         r = state.robot(t.robot)
         at_approach = math.hypot(r.pose.x - t.approach.x, r.pose.y - t.approach.y) <= cfg.target.arrive_m
-        close_enough = t.instance in state.instances and target_gap(state, r, t.instance) <= reach and on_seen_side(state, r, t.instance)
+        close_enough = t.instance in state.instances and target_gap(state, r, t.instance, _floor_z(state, cfg.target)) <= reach and on_seen_side(state, r, t.instance)
         if (close_enough and (at_approach or _near_approach(r, t.approach, cfg))) or (
             at_approach and (t.instance not in state.instances or _step_toward(state, cfg, r, t.instance) is None)
         ):
@@ -452,7 +489,7 @@ def final_steps(state: MissionState, cfg: PolicyConfig) -> list[CommandIssued]:
             continue
         assert t.instance is not None
         r = state.robot(t.robot)
-        if not _near_approach(r, t.approach, cfg) or target_gap(state, r, t.instance) <= reach:
+        if not _near_approach(r, t.approach, cfg) or target_gap(state, r, t.instance, _floor_z(state, cfg.target)) <= reach:
             continue
         step = _step_toward(state, cfg, r, t.instance)
         if step is not None:

@@ -112,6 +112,13 @@ def test_a_robot_short_of_the_success_distance_steps_toward_its_target_then_clos
     half_turn = PolicyConfig.model_validate({"target": {"final_heading_tol_deg": 15.0}})  # logs before the setting
     assert final_steps(_assigned_state(0.95, yaw=math.radians(16.0)), half_turn)[0].action == "turn_right"
     stepped = _assigned_state(1.2)  # one step later: 0.8 m from the footprint
-    assert final_steps(stepped, cfg) == []
-    (closed,) = arrivals(stepped, cfg)
+    assert target_gap(stepped, stepped.robot("r0"), 9) == 0.8  # reach: 1.0 less two 0.1 m cells, less the margin
+    no_margin = PolicyConfig.model_validate({"target": {"success_margin_m": 0.0}})  # logs before the setting
+    assert final_steps(stepped, no_margin) == [] and arrivals(stepped, no_margin)[0].task == "t0"
+    # success_margin_m (0.1): the map may be off the world by the localization error,
+    # so the robot closes 0.1 m further inside the success distance: one step more
+    assert final_steps(stepped, cfg)[0].action == "forward" and arrivals(stepped, cfg) == []
+    twice = _assigned_state(1.45)
+    assert final_steps(twice, cfg) == []
+    (closed,) = arrivals(twice, cfg)
     assert closed.task == "t0" and closed.instance == 9

@@ -305,7 +305,7 @@ def test_approach_poses_lie_within_the_success_distance() -> None:
     trav = traversable(occ, 0.3)
     a = approach_set(s, 1, trav, tc)
     assert a.poses and len(a.poses) == len(a.cells) <= tc.samples
-    fr, fc = footprint_cells(occ, [bed])
+    fr, fc = footprint_cells(occ, [bed], s.rules.obstacle_z_min_m)  # the footprint approach_set uses
     foot = np.stack([(fc + 0.5) * RES, (fr + 0.5) * RES], axis=1)
     for cell, p in zip(a.cells, a.poses, strict=True):
         assert trav[cell]
@@ -314,3 +314,37 @@ def test_approach_poses_lie_within_the_success_distance() -> None:
         # a robot that counts as arrived (within arrive_m of the pose) is within 1 m of the footprint
         assert d + tc.arrive_m < 1.0
         assert p.yaw is not None and abs(math.atan2(3.0 - p.y, 3.0 - p.x) - p.yaw) < 1e-3  # faces the target
+
+
+def _slab(x0: float, y0: float, x1: float, y1: float, z: float, step: float = 0.05) -> np.ndarray:
+    xs, ys = np.arange(x0 + step / 2, x1, step), np.arange(y0 + step / 2, y1, step)
+    g = np.stack(np.meshgrid(xs, ys, indexing="ij"), axis=-1).reshape(-1, 2)
+    return np.column_stack([g, np.full(len(g), z)]).astype(np.float32)
+
+
+def test_a_mask_bled_onto_the_rug_under_a_bed_does_not_stretch_the_beds_footprint() -> None:
+    """The footprint a robot closes on is where the bed stands above the floor band.
+
+    A realistic episode: the bed's detections bled onto the rug beneath it, whose points
+    (at floor height, at the bed's depth) stretched the footprint 0.45 m toward the robot;
+    it closed 1.07 m from the bed believing itself 0.68 m away.
+    """
+    from engine.policies.targets import standing_points, target_gap
+
+    bed_pts = np.concatenate([_slab(3.0, 2.0, 5.0, 3.6, z) for z in (0.125, 0.275, 0.475)])
+    bled = _slab(2.55, 2.0, 3.0, 3.6, 0.025)  # the rug before the bed, 0.45 m
+    bed = InstanceRecord(1, "bed", frozen_array(np.concatenate([bed_pts, bled])), 2, 0, 0, frozenset({"r0"}))
+    rug = InstanceRecord(2, "rug", frozen_array(_slab(2.0, 1.5, 5.5, 4.0, 0.025)), 2, 0, 0, frozenset({"r0"}))
+    g = boxed(80, 100)
+    robot = RobotState(id="r0", index=0, pose=Pose(x=2.0, y=2.8))
+    s = state_of(occ_of(g), (robot,), instances={1: bed, 2: rug})
+    floor_z = s.rules.obstacle_z_min_m
+    assert target_gap(s, robot, 1) < 0.6  # to the bled rug's edge
+    assert math.isclose(target_gap(s, robot, 1, floor_z), 1.0, abs_tol=1e-6)  # to the bed's own side (a surface box)
+    assert standing_points(bed, floor_z).shape[0] == bed_pts.shape[0]
+    assert standing_points(rug, floor_z).shape[0] == rug.points.shape[0]  # nothing above the floor: all of it
+    fr, fc = footprint_cells(s.occupancy, [bed], floor_z)
+    assert (fc + 0.5).min() * RES >= 3.0 - RES  # the footprint starts at the bed
+    a = approach_set(s, 1, traversable(s.occupancy, 0.3), TargetConfig())
+    b = approach_set(s, 1, traversable(s.occupancy, 0.3), TargetConfig(footprint_above_floor=False))
+    assert min(p.x for p in a.poses) > min(p.x for p in b.poses) + 0.3  # the robot's poses come closer to the bed
