@@ -114,12 +114,12 @@ def overlap(new_keys: np.ndarray, old_keys: np.ndarray, reach: int = 1) -> float
     if new_keys.size == 0 or old_keys.size == 0:
         return 0.0
     last = old_keys.size - 1
-    same = old_keys[np.minimum(np.searchsorted(old_keys, new_keys), last)] == new_keys
+    same = old_keys[np.minimum(old_keys.searchsorted(new_keys), last)] == new_keys
     rest = new_keys[~same]
     near = int(same.sum())
     if rest.size:
         probe = (rest[:, None] + offsets[None, :]).ravel()
-        hit = old_keys[np.minimum(np.searchsorted(old_keys, probe), last)] == probe
+        hit = old_keys[np.minimum(old_keys.searchsorted(probe), last)] == probe
         near += int(hit.reshape(rest.size, offsets.size).any(axis=1).sum())
     return near / new_keys.size
 
@@ -266,6 +266,7 @@ def associate(
         tracked = track[0] if track is not None and tick - track[1] <= rules.assoc_track_ticks else None
         best: tuple[float, int] | None = None
         how = ""
+        unchanged = False
         near = _meeting(ids_arr, lo_arr, hi_arr, box, margin)
         for iid in near:  # ascending: on equal scores the lower id stays
             inst = out[iid]
@@ -302,7 +303,12 @@ def associate(
         else:
             gid = best[1]
             old = out[gid]
-            merged_keys, merged_pts = _union(old, _keys_of(old, voxel, cache), keys, new_pts, voxel)
+            old_keys = _keys_of(old, voxel, cache)
+            merged_keys, merged_pts = _union(old, old_keys, keys, new_pts, voxel)
+            # A view that adds no voxel (an object seen again from nearly where it was, 4 in
+            # 10 joins) leaves the points, and so their trimmed box, as they were: every
+            # record association makes has ``bounds == robust_bounds(points)``
+            unchanged = merged_keys is old_keys and merged_pts is old.points and old.keys is not None and old.bounds is not None
             votes = dict(old.votes)
             votes[det.category] = round(votes.get(det.category, 0.0) + det.score, 6)
             srcs = {(r, li): (f, la) for r, li, f, la in old.sources}
@@ -312,23 +318,24 @@ def associate(
             rec = replace(
                 old,
                 category=_vote_winner(votes),
-                points=frozen_array(merged_pts),
+                points=old.points if unchanged else frozen_array(merged_pts),
                 n_obs=old.n_obs + 1,
                 last_tick=tick,
                 observers=old.observers | {robot},
                 pixels=old.pixels + count,
-                bounds=robust_bounds(merged_pts, voxel, rules.assoc_trim),
+                bounds=old.bounds if unchanged else robust_bounds(merged_pts, voxel, rules.assoc_trim),
                 votes=tuple(sorted(votes.items())),
                 sources=tuple(sorted((r, li, f, la) for (r, li), (f, la) in srcs.items())),
                 why=_add_why(old, (tick, robot, lid, how)) if fresh_track else old.why,
-                keys=frozen_array(merged_keys),
+                keys=old.keys if unchanged else frozen_array(merged_keys),
                 seen_from=_add_look(old.seen_from, look),
             )
             cache[gid] = merged_keys
         out[gid] = rec
         new_tracks[(robot, lid)] = (gid, tick)
         joined[lid] = gid
-        ids_arr, lo_arr, hi_arr = _with_row(ids_arr, lo_arr, hi_arr, gid, rec)
+        if not unchanged:  # an unchanged box leaves its row as it is
+            ids_arr, lo_arr, hi_arr = _with_row(ids_arr, lo_arr, hi_arr, gid, rec)
     return Associated(out, new_tracks, next_instance, joined)
 
 
@@ -387,6 +394,16 @@ def _views(
     key_lo = np.searchsorted(kept_member, np.arange(starts.size), side="left")
     key_hi = np.searchsorted(kept_member, np.arange(starts.size), side="right")
     centres = keys_to_points(codes, voxel)
+    # each group's surface box (surface_bounds of its centres; min and max are exact, so
+    # one reduction over the frame gives the same numbers)
+    h = voxel / 2.0
+    lo_g, hi_g = np.zeros((starts.size, 3)), np.zeros((starts.size, 3))
+    filled = key_hi > key_lo
+    if filled.any():
+        at = key_lo[filled]
+        lo_g[filled] = np.minimum.reduceat(centres, at, axis=0)
+        hi_g[filled] = np.maximum.reduceat(centres, at, axis=0)
+    boxes = np.concatenate([lo_g - h, hi_g + h], axis=1).tolist()
     where = {int(gids[s]): g for g, s in enumerate(starts.tolist())}
     views: list[_View] = []
     for lid, count in zip(present.tolist(), counts.tolist(), strict=True):
@@ -398,7 +415,8 @@ def _views(
             continue
         keys = codes[key_lo[g] : key_hi[g]]
         c = centres[key_lo[g] : key_hi[g]]
-        views.append((int(keys[0]), det.category, int(lid), int(count), det, keys, c, surface_bounds(c, voxel)))
+        b = boxes[g]
+        views.append((int(keys[0]), det.category, int(lid), int(count), det, keys, c, (b[0], b[1], b[2], b[3], b[4], b[5])))
     return views
 
 
@@ -412,7 +430,7 @@ def _union(
     are inserted where they sort. (A record's ``points`` are the centres of its ``keys``
     wherever association made it; a record without keys takes the long way.)
     """
-    idx = np.searchsorted(old_keys, keys)
+    idx = old_keys.searchsorted(keys)
     known = np.zeros(keys.size, bool)
     inside = idx < old_keys.size
     known[inside] = old_keys[idx[inside]] == keys[inside]

@@ -366,5 +366,25 @@ def test_a_frames_views_are_each_detections_own_back_projection(xs: list[float],
             continue
         want = voxel_keys(pts[keep], rules.voxel_m)
         assert np.array_equal(got[lid], want)
-    for _k, _c, _lid, _n, _d, keys, pts_, _b in views:
+    for _k, _c, _lid, _n, _d, keys, pts_, box in views:
         assert np.array_equal(pts_, keys_to_points(keys, rules.voxel_m))
+        assert box == surface_bounds(pts_, rules.voxel_m)  # the frame's one reduction, exactly
+
+
+def test_every_instance_box_is_the_trimmed_box_of_its_own_points() -> None:
+    """``bounds == robust_bounds(points)`` for every record association makes or joins.
+
+    A view that adds no voxel keeps the record's box without recomputing it; that is
+    only right while this holds. A bed whose mask bleeds (so trimming matters), seen
+    again from where it was and from a little aside, by two robots.
+    """
+    s, shortcut = started(), 0
+    for t in range(8):
+        pose = Pose(x=0.1 * (t // 3), y=0.0)  # three views from each pose
+        before = {i: r.bounds for i, r in _every(s).items()}
+        s = reduce(s, _bleeding_frame("r0" if t % 2 else "r1", pose, t))
+        shortcut += sum(1 for i, r in _every(s).items() if before.get(i) is r.bounds)
+        for inst in _every(s).values():
+            assert inst.bounds == robust_bounds(inst.points, s.rules.voxel_m, s.rules.assoc_trim)
+            assert inst.bounds != surface_bounds(inst.points, s.rules.voxel_m)  # the bleed is trimmed
+    assert shortcut >= 4  # views that added nothing kept their box
