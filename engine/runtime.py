@@ -332,7 +332,13 @@ def run_loop(
         _close(rec, adapter)
         raise
     outcome = _end(rec, mission, adapter, reason, tick, error=error)
+    # A stop asked for after the loop's last safe point (during the final policy round)
+    # still stops the caller: the mission ended on its own and its log says so, but a
+    # bench or a what-if must not go on to the next run (a Ctrl-C was lost so).
+    pending = _Stops.asked
     _close(rec, adapter)
+    if pending:
+        raise KeyboardInterrupt
     log.info("mission %s: ended (%s) at tick %d after %d events; digest %s",
              mission.name, reason, tick, rec.count, rec.digest.hexdigest())
     return RunResult(

@@ -122,3 +122,34 @@ def test_a_robot_short_of_the_success_distance_steps_toward_its_target_then_clos
     assert final_steps(twice, cfg) == []
     (closed,) = arrivals(twice, cfg)
     assert closed.task == "t0" and closed.instance == 9
+
+
+def test_a_stop_asked_for_in_the_last_round_still_stops_the_caller(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """Ctrl-C during the final policy round: the mission ends on its own (its log says
+    ``budget``), and ``run_mission`` raises ``KeyboardInterrupt`` so that a bench does not
+    go on to its next episode (it did: the stop was dropped when the loop closed)."""
+    import pytest
+
+    from adapters.models.embedders import HashingEmbedder
+    from adapters.models.parser import RuleParser
+    from corelnav.backends import make_adapter
+    from engine.events.log import read_log
+    from engine.events.types import MissionEnded
+    from engine.gateway import Gateway
+    from engine.policies.presets import make_policy
+    from engine.runtime import request_stop, run_mission
+
+    m = wall_mission(budget=4)
+
+    def last_round(state) -> None:  # type: ignore[no-untyped-def]
+        if state.tick == 3:  # tick + 1 == budget: the loop ends after this round
+            assert request_stop()
+
+    with pytest.raises(KeyboardInterrupt):
+        run_mission(m, make_adapter(m), make_policy("corelnav"), Gateway([HashingEmbedder(), RuleParser()]), out=tmp_path / "s.mcap", on_tick=last_round)
+    events, report = read_log(tmp_path / "s.mcap")
+    assert not report.truncated
+    assert isinstance(events[-1], MissionEnded) and events[-1].reason == "budget"
+    assert request_stop() is False  # no loop runs, nothing is left pending
+    done = run_mission(m, make_adapter(m), make_policy("corelnav"), Gateway([HashingEmbedder(), RuleParser()]), out=tmp_path / "t.mcap")
+    assert done.reason == "budget"  # the next run is not stopped by the old request
