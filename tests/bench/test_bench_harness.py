@@ -125,7 +125,11 @@ def test_ctrl_c_leaves_whole_episodes_and_the_rerun_completes_without_duplicates
     db = f"sqlite:///{tmp_path}/r.db"
     cmd = [sys.executable, "-m", "corelnav.cli", "bench", "--suite", "mixed", "--methods", "corelnav", "--episodes", "4", "--seed", "5",
            "--workers", "1", "--ticks", "30", "--embedder", "hash", "--db", db, "--logs", str(tmp_path / "logs")]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    # Ctrl-C at a terminal: SIGINT at its default in the child, even where this suite runs
+    # with it ignored (a background job of a shell without job control: `make test &`),
+    # which Python would inherit and honour by never raising KeyboardInterrupt
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         deadline = time.monotonic() + 120
         while time.monotonic() < deadline and proc.poll() is None and _count(db) < 1:
