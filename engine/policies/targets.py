@@ -151,7 +151,7 @@ def approach_set(state: MissionState, target_id: int, trav: np.ndarray, cfg: Tar
     carrier = carrier_of(state, target_id)
     if carrier is not None:
         insts.append(state.instances[carrier])
-    floor_z = state.rules.obstacle_z_min_m if cfg.footprint_above_floor else None
+    floor_z = _floor_z(state, cfg)
     fr, fc = footprint_cells(occ, insts, floor_z)
     if fr.size == 0:
         return Approach((), ())
