@@ -136,10 +136,14 @@ def holds(predicate: str, target: Box, supports: tuple[Box, ...], slack: float =
         return between(target, supports[0], supports[1])
     if len(supports) != 1:
         raise ValueError(f"{predicate} takes exactly one support")
-    if predicate in ("on", "under", "above"):
-        vertical = {"on": on, "under": under, "above": above}[predicate]
+    vertical = _VERTICAL.get(predicate)
+    if vertical is not None:
         return vertical(target, supports[0], slack)
-    fn = {"near": near, "next_to": next_to}.get(predicate)
+    fn = _HORIZONTAL.get(predicate)
     if fn is None:
         raise ValueError(f"unknown predicate {predicate!r}")
     return fn(target, supports[0])
+
+
+_VERTICAL = {"on": on, "under": under, "above": above}
+_HORIZONTAL = {"near": near, "next_to": next_to}

@@ -56,6 +56,7 @@ from engine.events.types import CommandIssued, TargetAssigned, TaskClosed, Waypo
 from engine.policies.base import observed_box
 from engine.policies.config import PolicyConfig, TargetConfig
 from engine.policies.planning import PlanCache, traversable
+from engine.reducers.association import surface_bounds
 from engine.reducers.state import (
     OCCUPIED,
     InstanceRecord,
@@ -395,9 +396,7 @@ def target_gap(state: MissionState, robot: RobotState, instance: int, floor_z: f
     if floor_z is not None:
         pts = standing_points(inst, floor_z)
         if pts.shape[0] != inst.core_points.shape[0]:
-            h = state.rules.voxel_m / 2.0
-            lo, hi = pts.min(axis=0).astype(np.float64) - h, pts.max(axis=0).astype(np.float64) + h
-            b = (float(lo[0]), float(lo[1]), float(lo[2]), float(hi[0]), float(hi[1]), float(hi[2]))
+            b = surface_bounds(pts, state.rules.voxel_m)
     dx = max(b[0] - robot.pose.x, 0.0, robot.pose.x - b[3])
     dy = max(b[1] - robot.pose.y, 0.0, robot.pose.y - b[4])
     return math.hypot(dx, dy)
@@ -419,10 +418,6 @@ def in_front(inst: InstanceRecord, x: np.ndarray | float, y: np.ndarray | float)
 def on_seen_side(state: MissionState, robot: RobotState, instance: int) -> bool:
     """The robot stands on the side ``instance`` was seen from (:func:`in_front`)."""
     return bool(in_front(state.instances[instance], robot.pose.x, robot.pose.y))
-
-
-def _reach(state: MissionState, cfg: PolicyConfig) -> float:
-    return _inside_m(state, cfg.target)
 
 
 def _step_toward(state: MissionState, cfg: PolicyConfig, robot: RobotState, instance: int) -> CommandIssued | None:
@@ -459,7 +454,7 @@ def arrivals(state: MissionState, cfg: PolicyConfig) -> list[TaskClosed]:
     the target is possible (the closest the robot can get).
     """
     out = []
-    reach = _reach(state, cfg)
+    reach = _inside_m(state, cfg.target)
     for t in state.tasks:
         if t.status != "assigned" or t.robot is None or t.approach is None or t.instance is None:
             continue
@@ -483,7 +478,7 @@ def final_steps(state: MissionState, cfg: PolicyConfig) -> list[CommandIssued]:
     success distance. A turn or a 0.25 m step straight toward the target closes the gap.
     """
     out = []
-    reach = _reach(state, cfg)
+    reach = _inside_m(state, cfg.target)
     for t in state.tasks:
         if t.status != "assigned" or t.robot is None or t.approach is None or t.instance not in state.instances:
             continue
