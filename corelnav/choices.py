@@ -17,8 +17,12 @@ PRESETS: tuple[str, ...] = (
     "single-agent",
     "no-crossnode",
     "embedding",
+    "co-navgpt",
     "dual-independent",
 )
+
+#: ``engine.policies.config.TasksConfig.protocol``
+PROTOCOLS: tuple[str, ...] = ("pool", "sequential")
 
 #: ``adapters.sim.episodes.SUITES``
 SUITES: tuple[str, ...] = ("objnav2", "mixed", "relational", "four-task")

@@ -106,10 +106,21 @@ def llm_options(f: Any) -> Any:
     return f
 
 
-def _overrides(items: tuple[str, ...]) -> dict[str, str]:
+def _overrides(items: tuple[str, ...], protocol: str | None = None) -> dict[str, str]:
+    """``--set`` items as dotted overrides; ``--protocol`` is ``tasks.protocol`` (it wins)."""
     from engine.policies.config import parse_set_options
 
-    return parse_set_options(items)
+    out = parse_set_options(items)
+    if protocol is not None:
+        out["tasks.protocol"] = protocol
+    return out
+
+
+def protocol_option(f: Any) -> Any:
+    """--protocol: how the tasks reach the method (recorded in the log's policy config)."""
+    return click.option("--protocol", "protocol", type=click.Choice(choices.PROTOCOLS), default=None,
+                        help="pool: all tasks at once in one shared pool (CoRelNav); sequential: the next task only after the "
+                             "previous one ended (the paper's protocol for external baselines). Default: the preset's.")(f)
 
 
 def validate_tasks(mission: Mission, where: str) -> None:
@@ -223,6 +234,7 @@ def _quality_lines(score: dict[str, Any]) -> list[str]:
               help="Policy preset: the paper's method, a baseline or an ablation.")
 @click.option("--set", "sets", multiple=True, metavar="KEY=VALUE",
               help="Policy setting on top of the preset, e.g. joint.w_u=1.5 (repeatable).")
+@protocol_option
 @click.option("--ticks", type=int, default=None, help="Tick budget (at most the mission's).")
 @click.option("--strict", is_flag=True, help="Exit 1 unless the mission succeeded.")
 @click.option("--json", "as_json", is_flag=True,
@@ -230,8 +242,8 @@ def _quality_lines(score: dict[str, Any]) -> list[str]:
 @view_option
 @llm_options
 @interruptible
-def run(mission_path: str, out: str | None, seed: int | None, preset: str, sets: tuple[str, ...], ticks: int | None, strict: bool, as_json: bool,
-        view: ViewTarget | None, llm_url: str | None, llm_key_env: str | None, llm_model: str | None) -> None:
+def run(mission_path: str, out: str | None, seed: int | None, preset: str, sets: tuple[str, ...], protocol: str | None, ticks: int | None,
+        strict: bool, as_json: bool, view: ViewTarget | None, llm_url: str | None, llm_key_env: str | None, llm_model: str | None) -> None:
     """Run MISSION live (simulator by default) and record its log."""
     from corelnav.backends import make_adapter
     from corelnav.providers import build_gateway, llm_for_run, models_info
@@ -249,7 +261,7 @@ def run(mission_path: str, out: str | None, seed: int | None, preset: str, sets:
         check_output(out, [mission_path])  # before the adapter starts: nothing to undo
     if seed is not None:
         mission = mission.model_copy(update={"seed": seed})
-    policy = make_policy(preset, _overrides(sets))
+    policy = make_policy(preset, _overrides(sets, protocol))
     mission = prepare_mission(mission, policy.config)
     _check_sim(mission, mission_path)
     if ticks is not None and ticks < 1:
@@ -749,9 +761,10 @@ def _method_list(text: str) -> list[str]:
               help="Policy setting applied to every method (repeatable); noise.KEY=VALUE sets one knob of the detector model.")
 @click.option("--noise", "noise", type=click.Choice(["oracle", "realistic", "harsh"]), default=None,
               help="Detector model of every episode (adapters/perception.py): perfect masks, or realistic or harsh detections.")
+@protocol_option
 def bench(suite: str, methods: str, n: int, seed: int, workers: int | None, executor: str, scheduler: str | None, db: str | None,
           json_path: str | None, md_path: str | None, logs_dir: str, robots: str | None, ticks: int | None, embedder: str | None,
-          sets: tuple[str, ...], noise: str | None) -> None:
+          sets: tuple[str, ...], noise: str | None, protocol: str | None) -> None:
     """Run every method on the same episodes and print the paper's tables.
 
     An episode already stored under the same key (episode, method config, tick budget,
@@ -771,7 +784,7 @@ def bench(suite: str, methods: str, n: int, seed: int, workers: int | None, exec
     from corelnav.bench.store import mask_command
     from engine.policies.presets import make_policy
 
-    overrides = _overrides(sets)
+    overrides = _overrides(sets, protocol)
     from engine.policies.config import parse_value
 
     knobs = {k.split(".", 1)[1]: parse_value(v, k) for k, v in overrides.items() if k.startswith("noise.")}

@@ -55,7 +55,7 @@ ENV_URL: Final = "CORELNAV_LLM_URL"
 ENV_KEY_ENV: Final = "CORELNAV_LLM_KEY_ENV"
 ENV_MODEL: Final = "CORELNAV_LLM_MODEL"
 #: the model kinds an LLM can serve: (ModelsSpec field, request kind)
-LLM_ROLES: Final = (("verifier", "verify_relation"), ("parser", "parse_instruction"))
+LLM_ROLES: Final = (("verifier", "verify_relation"), ("parser", "parse_instruction"), ("planner", "assign_frontiers"))
 _TUNING: Final = ("timeout_s", "max_retries", "backoff_s", "max_requests_per_minute")
 _CONFIG_KEYS: Final = frozenset({"url", "key_env", "model", *_TUNING})
 _ENV_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
@@ -219,18 +219,24 @@ def build_providers(spec: ModelsSpec, llm: LLMSpec | None | _FromMission = FROM_
 
     endpoint = spec.llm if isinstance(llm, _FromMission) else llm
     providers: list[Provider] = []
-    providers.append(MiniLMEmbedder() if spec.embedder == "minilm" else HashingEmbedder())
+    embedder = MiniLMEmbedder() if spec.embedder == "minilm" else HashingEmbedder()
+    providers.append(embedder)
     for role, kind in llm_roles(spec):
         if endpoint is None:
             providers.append(UnconfiguredLLM(role, kind))
             continue
-        from adapters.models.llm import LLMParser, LLMVerifier
+        from adapters.models.llm import LLMParser, LLMPlanner, LLMVerifier
 
-        providers.append(LLMVerifier(endpoint) if role == "verifier" else LLMParser(endpoint))
+        kinds: dict[str, type[LLMVerifier | LLMParser | LLMPlanner]] = {"verifier": LLMVerifier, "parser": LLMParser, "planner": LLMPlanner}
+        providers.append(kinds[role](endpoint))
     if spec.verifier == "geometric":
         providers.append(GeometricVerifier())
     if spec.parser == "rules":
         providers.append(RuleParser())
+    if spec.planner == "standin":
+        from adapters.models.planner import StandInPlanner
+
+        providers.append(StandInPlanner(embedder.embed))
     return providers
 
 
@@ -246,7 +252,7 @@ def build_gateway(spec: ModelsSpec, mode: GatewayMode = "live", recorded: list[M
 
 def models_info(spec: ModelsSpec) -> dict[str, Any]:
     """What the log records about providers (never credentials: a URL's password or key is masked)."""
-    info: dict[str, Any] = {"embedder": spec.embedder, "verifier": spec.verifier, "parser": spec.parser}
+    info: dict[str, Any] = {"embedder": spec.embedder, "verifier": spec.verifier, "parser": spec.parser, "planner": spec.planner}
     if llm_roles(spec):
         info["llm"] = {"base_url": public_llm(spec.llm).base_url, "model": spec.llm.model}
     return info

@@ -130,6 +130,9 @@ class ModelsSpec(Frozen):
     embedder: Literal["minilm", "hash"] = "minilm"
     verifier: Literal["geometric", "llm"] = "geometric"
     parser: Literal["rules", "llm"] = "rules"
+    #: ``assign_frontiers`` (the Co-NavGPT baseline's planner): ``standin`` is the offline
+    #: stand-in (``adapters.models.planner``), not a language model
+    planner: Literal["standin", "llm"] = "standin"
     llm: LLMSpec = LLMSpec()
 
 

@@ -42,6 +42,7 @@ from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
+from adapters.models.planner import PlannerSchemaError, payload_parts, validate_assignment
 from engine.events.types import PREDICATE_ARITY, Clause, TaskSpec
 from engine.gateway import ProviderAnswer
 from engine.mission import LLMSpec, ModelConfigError
@@ -371,29 +372,45 @@ class _ChatProvider:
                               error=None if ans.error is None else self.client._scrub(ans.error),
                               transport_failure=ans.transport_failure, usage=dict(ans.usage))
 
-    def _answer(self, payload: dict[str, Any]) -> ProviderAnswer:
+    #: the request kind this provider answers
+    kind: str = ""
+
+    def handles(self, kind: str) -> bool:
+        return kind == self.kind
+
+    def _messages(self, payload: dict[str, Any]) -> list[dict[str, Any]]:
+        """The chat for ``payload``; ``KeyError``/``TypeError``/``ValueError`` where it is malformed."""
         raise NotImplementedError
+
+    def _validate(self, obj: dict[str, Any], payload: dict[str, Any]) -> dict[str, Any]:
+        """The answer payload from the reply's JSON object, or a schema error."""
+        raise NotImplementedError
+
+    def _answer(self, payload: dict[str, Any]) -> ProviderAnswer:
+        try:
+            messages = self._messages(payload)
+        except (KeyError, TypeError, ValueError) as e:
+            return ProviderAnswer(ok=False, error=f"bad {self.kind} payload: {type(e).__name__}: {e}")
+        res = self.client.complete(messages)
+        if not res.ok:
+            return ProviderAnswer(ok=False, error=res.error, transport_failure=res.transport_failure, usage=res.usage)
+        try:
+            answer = self._validate(extract_json(res.content), payload)
+        except (SchemaError, PlannerSchemaError) as e:
+            return ProviderAnswer(ok=False, error=f"schema violation: {e}", usage=res.usage)
+        return ProviderAnswer(ok=True, payload=answer, usage=res.usage)
 
 
 class LLMVerifier(_ChatProvider):
     """``verify_relation`` provider backed by an OpenAI-compatible VLM."""
 
-    def handles(self, kind: str) -> bool:
-        return kind == "verify_relation"
+    kind = "verify_relation"
 
-    def _answer(self, payload: dict[str, Any]) -> ProviderAnswer:
-        try:
-            messages = verify_messages(payload)
-        except (KeyError, TypeError, ValueError) as e:
-            return ProviderAnswer(ok=False, error=f"bad verify_relation payload: {type(e).__name__}: {e}")
-        res = self.client.complete(messages)
-        if not res.ok:
-            return ProviderAnswer(ok=False, error=res.error, transport_failure=res.transport_failure, usage=res.usage)
-        try:
-            answer = validate_verdict(extract_json(res.content))
-        except SchemaError as e:
-            return ProviderAnswer(ok=False, error=f"schema violation: {e}", usage=res.usage)
-        return ProviderAnswer(ok=True, payload=answer, usage=res.usage)
+    def _messages(self, payload: dict[str, Any]) -> list[dict[str, Any]]:
+        return verify_messages(payload)
+
+    def _validate(self, obj: dict[str, Any], payload: dict[str, Any]) -> dict[str, Any]:
+        return validate_verdict(obj)
 
 
 PARSE_SYSTEM = (
@@ -437,19 +454,57 @@ def tasks_from_reply(obj: Mapping[str, Any]) -> list[dict[str, Any]]:
 class LLMParser(_ChatProvider):
     """``parse_instruction`` provider backed by an OpenAI-compatible LLM."""
 
-    def handles(self, kind: str) -> bool:
-        return kind == "parse_instruction"
+    kind = "parse_instruction"
 
-    def _answer(self, payload: dict[str, Any]) -> ProviderAnswer:
+    def _messages(self, payload: dict[str, Any]) -> list[dict[str, Any]]:
         text = payload.get("text")
         if not isinstance(text, str):
-            return ProviderAnswer(ok=False, error="parse_instruction payload needs a 'text' string")
-        messages = [{"role": "system", "content": PARSE_SYSTEM}, {"role": "user", "content": text}]
-        res = self.client.complete(messages)
-        if not res.ok:
-            return ProviderAnswer(ok=False, error=res.error, transport_failure=res.transport_failure, usage=res.usage)
-        try:
-            tasks = tasks_from_reply(extract_json(res.content))
-        except SchemaError as e:
-            return ProviderAnswer(ok=False, error=f"schema violation: {e}", usage=res.usage)
-        return ProviderAnswer(ok=True, payload={"tasks": tasks}, usage=res.usage)
+            raise TypeError("parse_instruction payload needs a 'text' string")
+        return [{"role": "system", "content": PARSE_SYSTEM}, {"role": "user", "content": text}]
+
+    def _validate(self, obj: dict[str, Any], payload: dict[str, Any]) -> dict[str, Any]:
+        return {"tasks": tasks_from_reply(obj)}
+
+
+PLAN_SYSTEM = (
+    "You coordinate a team of robots with cameras and 5 m depth sensors that explore an unseen "
+    "indoor home on a shared 2D map to find the task targets. Coordinates are map metres. You get "
+    "the tasks, each robot's position and previous goal, the mapped objects (category and "
+    "footprint box [xmin, ymin, xmax, ymax]) and the unexplored frontiers (number, centroid, size "
+    "in map cells, each robot's path distance in metres, object categories seen near it). Choose "
+    "one frontier per robot: use what the objects suggest about where the targets are, the "
+    "robots' positions and distances, and keep a robot's direction unless switching is clearly "
+    "better; send robots to different frontiers. Reply with JSON only: "
+    '{"assignments": [{"robot": <robot id>, "frontier": <frontier number>}]}'
+)
+
+
+def plan_messages(payload: Mapping[str, Any]) -> list[dict[str, Any]]:
+    """Co-NavGPT's prompt structure (task, positions, objects, previous movements, frontiers) as text."""
+    _ids, robots, frontiers, tasks = payload_parts(payload)
+    lines = ["Tasks: " + "; ".join(tasks), "Robots:"]
+    for r in robots:
+        prev = r.get("previous")
+        lines.append(f"- {r['id']}: ({r['x']}, {r['y']}), previous goal {'none' if prev is None else f'({prev[0]}, {prev[1]})'}")
+    lines.append("Objects:")
+    for o in payload.get("objects") or []:
+        lines.append(f"- {o['category']} {o['box']}")
+    lines.append("Frontiers:")
+    for f in frontiers:
+        dist = ", ".join(f"{r}: {'unreachable' if d is None else d}" for r, d in f["distance_m"].items())
+        near = ", ".join(f.get("near") or ()) or "nothing"
+        lines.append(f"- {f['id']}: centroid ({f['x']}, {f['y']}), {f['cells']} cells, distance {dist}, near {near}")
+    return [{"role": "system", "content": PLAN_SYSTEM}, {"role": "user", "content": "\n".join(lines)}]
+
+
+class LLMPlanner(_ChatProvider):
+    """``assign_frontiers`` provider backed by an OpenAI-compatible LLM (the Co-NavGPT baseline)."""
+
+    kind = "assign_frontiers"
+
+    def _messages(self, payload: dict[str, Any]) -> list[dict[str, Any]]:
+        return plan_messages(payload)
+
+    def _validate(self, obj: dict[str, Any], payload: dict[str, Any]) -> dict[str, Any]:
+        robots, _rows, frontiers, _tasks = payload_parts(payload)
+        return validate_assignment(obj, robots, len(frontiers))

@@ -6,8 +6,8 @@ Grouped by where they come from:
 * observations (adapters): ``FrameObserved``, ``PanoramaCaptured``, ``ActionExecuted``,
   ``RobotStatusChanged``, ``OperatorInstructed``, ``ObservationRejected``
 * model traffic (gateway): ``ModelRequested`` (a decision), ``ModelResponded``
-* decisions (policies): ``PolicyInvoked``, ``TasksRegistered``, ``GoalsAssigned``,
-  ``CandidateProposed``, ``VerificationJudged``, ``TargetAssigned``, ``TaskClosed``,
+* decisions (policies): ``PolicyInvoked``, ``TasksRegistered``, ``PlannerAnswerApplied``,
+  ``GoalsAssigned``, ``CandidateProposed``, ``VerificationJudged``, ``TargetAssigned``, ``TaskClosed``,
   ``CommandIssued``
 
 Paper symbols: a task is ``tau = (c_tar, L_tau)`` with clauses
@@ -245,7 +245,8 @@ class OperatorInstructed(Event):
 
 # ----------------------------------------------------------------------------- model traffic
 
-RequestKind = Literal["embed_text", "verify_relation", "parse_instruction"]
+#: ``assign_frontiers``: a planner model assigns each robot a frontier (the Co-NavGPT baseline)
+RequestKind = Literal["embed_text", "verify_relation", "parse_instruction", "assign_frontiers"]
 
 
 class ModelRequested(Event):
@@ -312,6 +313,21 @@ class GoalsAssigned(Event):
     q_value: float = 0.0
     kept_previous: bool = False
     shortlists: dict[str, list[dict[str, Any]]] = Field(default_factory=dict)
+
+
+class PlannerAnswerApplied(Event):
+    """The goals of the ``GoalsAssigned`` that follows come from a planner model's answer
+    (the Co-NavGPT baseline's ``assign_frontiers`` request ``request_id``).
+
+    ``fallbacks``: robot -> why it got its nearest frontier instead of the planner's
+    choice (the answer failed, named no frontier for it, or one that is not described or
+    that it cannot reach; Co-NavGPT itself crashed on a malformed answer).
+    """
+
+    DECISION = True
+    type: Literal["PlannerAnswerApplied"] = "PlannerAnswerApplied"
+    request_id: str
+    fallbacks: dict[str, str] = Field(default_factory=dict)
 
 
 class CandidateProposed(Event):
@@ -407,6 +423,7 @@ EVENT_TYPES: tuple[type[Event], ...] = (
     ModelResponded,
     PolicyInvoked,
     TasksRegistered,
+    PlannerAnswerApplied,
     GoalsAssigned,
     CandidateProposed,
     VerificationJudged,
@@ -430,6 +447,7 @@ AnyEvent = Annotated[
     | ModelResponded
     | PolicyInvoked
     | TasksRegistered
+    | PlannerAnswerApplied
     | GoalsAssigned
     | CandidateProposed
     | VerificationJudged

@@ -91,10 +91,23 @@ class JointConfig(Section):
 class ExplorationConfig(Section):
     """Which exploration strategy and how often it replans."""
 
-    strategy: Literal["corelnav", "greedy", "cost_utility", "no_joint"] = "corelnav"
+    strategy: Literal["corelnav", "greedy", "cost_utility", "no_joint", "co_navgpt"] = "corelnav"
     replan_every: int = Field(8, ge=1)
     cost_utility_beta: float = Field(1.0, ge=0.0, description="Julia et al. path-cost weight")
     goal_reached_m: float = Field(0.5, gt=0.0, description="an exploration goal counts as reached this close (policy and reducer alike)")
+    planner_frontiers: int = Field(4, ge=1, le=16, description="co_navgpt: the largest frontiers described to the planner (Co-NavGPT: 4)")
+    planner_objects: int = Field(24, ge=0, le=200, description="co_navgpt: at most this many mapped objects described (the nearest to a robot)")
+
+
+class TasksConfig(Section):
+    """How the mission's tasks reach the method.
+
+    ``pool``: all at once, in one shared task pool (CoRelNav). ``sequential``: the paper's
+    protocol for external baselines (Sec. IV-A): the next task is issued only after the
+    previous one terminated (its target was reached).
+    """
+
+    protocol: Literal["pool", "sequential"] = "pool"
 
 
 class VerifyConfig(Section):
@@ -229,6 +242,7 @@ class PolicyConfig(BaseModel):
     shortlist: ShortlistConfig = ShortlistConfig()
     joint: JointConfig = JointConfig()
     exploration: ExplorationConfig = ExplorationConfig()
+    tasks: TasksConfig = TasksConfig()
     verify: VerifyConfig = VerifyConfig()
     target: TargetConfig = TargetConfig()
     planning: PlanningConfig = PlanningConfig()

@@ -4,12 +4,14 @@ Per tick the runtime calls ``decide`` in rounds. Each call runs the stages in or
 folds its own decisions into a local copy of the state as it goes (``reduce`` is pure),
 so that a later stage sees what an earlier one decided:
 
-1. tasks        register the mission's tasks, or parse the instruction (model request)
+1. tasks        register the mission's tasks, or parse the instruction (model request);
+                under the ``sequential`` protocol one task at a time (``_issue_next``)
 2. embeddings   request text embeddings the field and the proposal scores still lack
 3. verification candidates, structured verification, the gate (Sec. III-E)
 4. targets      arrivals close tasks; Hungarian assignment of verified targets
 5. exploration  shortlists and the joint assignment (Sec. III-C/D) for robots
-                without a target, on replan ticks
+                without a target, on replan ticks (``co_navgpt``: a planner model's
+                assignment, asked in one round and applied in the next)
 6. panoramas    a new topology node when a robot is far from every node
 
 A stage that asks a model something ends the round early (its answers arrive in the
@@ -30,15 +32,24 @@ from engine.events.types import (
     CommandIssued,
     GoalsAssigned,
     ModelRequested,
+    PlannerAnswerApplied,
     TaskSpec,
     TasksRegistered,
     Waypoint,
 )
 from engine.policies.base import Decision, model_request, stamp
+from engine.policies.conavgpt import KIND as PLANNER_KIND
+from engine.policies.conavgpt import planner_goals, planner_payload
 from engine.policies.config import PolicyConfig
-from engine.policies.exploration import plan_exploration
+from engine.policies.exploration import (
+    ExplorationPlan,
+    plan_exploration,
+    plan_from,
+    planning_robots,
+)
 from engine.policies.field import field_texts
 from engine.policies.planning import PlanCache, astar, path_waypoints, snap_to_traversable
+from engine.policies.shortlists import build_context, shortlist_logs
 from engine.policies.targets import arrivals, assign_targets, final_steps, reapproach
 from engine.policies.verification import verification_step
 from engine.reducers import reduce
@@ -135,6 +146,7 @@ class CoRelNavPolicy:
         if em.emit(verification_step(em.state, self.config)) and not last:
             return
         released = self._targets(em)
+        self._issue_next(em)
         self._explore(em, released)
         self._escape(em)
         self._panoramas(em)
@@ -143,21 +155,39 @@ class CoRelNavPolicy:
     def _tasks(self, em: _Emitter) -> bool:
         s = em.state
         if s.tasks:
+            self._issue_next(em)
             return False
-        if s.mission_tasks:
-            em.emit([TasksRegistered(tasks=s.mission_tasks)])
+        given = self._given(s)
+        if given is not None:
+            sequential = self.config.tasks.protocol == "sequential"
+            em.emit([TasksRegistered(tasks=given[:1] if sequential else given)])
             return False
         answers = s.models.answers_of("parse_instruction")
-        for resp in answers:
-            if resp.ok:
-                tasks = tuple(TaskSpec.model_validate(t) for t in resp.payload.get("tasks", ()))
-                em.emit([TasksRegistered(tasks=tasks)])
-                return False
         if any(r.kind == "parse_instruction" for r in s.models.pending.values()):
             return False
         if any(not r.transport_failure for r in answers) or len(answers) >= PARSE_ATTEMPTS:
             return False  # the parser refused the instruction: the runtime ends the mission
         return em.emit([model_request(s, "parse_instruction", {"text": s.instruction}, attempt=len(answers))])
+
+    @staticmethod
+    def _given(s: MissionState) -> tuple[TaskSpec, ...] | None:
+        """The mission's tasks, or those of the first successful parse of its instruction."""
+        if s.mission_tasks:
+            return s.mission_tasks
+        for resp in s.models.answers_of("parse_instruction"):
+            if resp.ok:
+                return tuple(TaskSpec.model_validate(t) for t in resp.payload.get("tasks", ()))
+        return None
+
+    def _issue_next(self, em: _Emitter) -> None:
+        """``sequential`` protocol: the next task once every task issued so far is closed."""
+        s = em.state
+        if self.config.tasks.protocol != "sequential" or not s.tasks or any(t.status != "closed" for t in s.tasks):
+            return
+        issued = {t.spec.id for t in s.tasks}
+        following = [t for t in self._given(s) or () if t.id not in issued]
+        if following:
+            em.emit([TasksRegistered(tasks=(following[0],))])
 
     def _embeddings(self, em: _Emitter) -> bool:
         s = em.state
@@ -232,7 +262,37 @@ class CoRelNavPolicy:
             return
         if not any(self._needs_plan(s, r) for r in explorers):
             return
-        plan = plan_exploration(s, self.config, [r.id for r in explorers], em.cache)
+        if self.config.exploration.strategy == "co_navgpt":
+            self._explore_by_planner(em, explorers)
+            return
+        self._follow(em, plan_exploration(s, self.config, [r.id for r in explorers], em.cache), explorers)
+
+    def _explore_by_planner(self, em: _Emitter, explorers: list[RobotState]) -> None:
+        """Co-NavGPT: goals from the planner model's answer to this plan's request, else ask.
+
+        The request is answered before the next round (or, asked in the tick's last
+        round, before the next tick), which applies it; an answer is fresh for the tick
+        it was asked in and the next one, never later (``conavgpt`` has the fallbacks).
+        """
+        s = em.state
+        cfg = self.config
+        ids = planning_robots(s, cfg, [r.id for r in explorers])
+        ctx = build_context(s, cfg, ids, em.cache) if ids else None
+        if ctx is None or not ctx.frontiers:
+            self._follow(em, ExplorationPlan(shortlists=shortlist_logs(ctx) if ctx is not None else {}), explorers)
+            return
+        answers = s.models.answers_of(PLANNER_KIND)
+        fresh = answers[-1] if answers and answers[-1].request_id != s.planner_applied else None
+        request = s.models.answered.get(fresh.request_id) if fresh is not None else None
+        if fresh is None or request is None or request.tick < s.tick - 1:
+            em.emit([model_request(s, PLANNER_KIND, planner_payload(s, cfg, ctx, ids), refs={"robots": ids})])
+            return
+        chosen, why = planner_goals(fresh, request.payload, ctx, ids, cfg)
+        em.emit([PlannerAnswerApplied(request_id=fresh.request_id, fallbacks=why)])
+        self._follow(em, plan_from(chosen, 0.0, False, ctx), explorers)
+
+    def _follow(self, em: _Emitter, plan: ExplorationPlan, explorers: list[RobotState]) -> None:
+        """Record an exploration plan (``GoalsAssigned``) and send its robots their goals."""
         em.emit(
             [
                 GoalsAssigned(

@@ -9,9 +9,9 @@ rollouts, shortlists ``P_i``), then dispatches on ``cfg.exploration.strategy``:
   hysteresis keeps the previous ordered tuple unless ``Delta Q >= delta_h``. With
   ``joint.enabled = False`` it is the "w/o Joint Allocation" ablation (= ``no_joint``).
 * ``greedy`` (Visser et al.), ``cost_utility`` (Juliá et al.), ``no_joint``: see
-  ``engine.policies.allocation``. A Co-NavGPT-style LLM frontier assignment is not
-  offered: it needs a model round trip and a rendered top view, and a fake would
-  misreport the baseline.
+  ``engine.policies.allocation``.
+* ``co_navgpt`` is not planned here: a planner model assigns the frontiers, one model
+  round trip per plan (``engine.policies.conavgpt``; the policy asks and applies).
 
 A previous goal is still valid when one of the robot's currently feasible frontiers
 lies within ``joint.prev_match_m`` of it (the same frontier, re-extracted on the grown
@@ -76,7 +76,7 @@ def previous_candidates(state: MissionState, ctx: FrontierContext, radius: float
     return out
 
 
-def _plan(chosen: dict[str, Candidate], q: float, kept: bool, ctx: FrontierContext) -> ExplorationPlan:
+def plan_from(chosen: dict[str, Candidate], q: float, kept: bool, ctx: FrontierContext) -> ExplorationPlan:
     rids = sorted(chosen)
     assignments = tuple(
         Assignment(robot=r, frontier=Waypoint(x=round(chosen[r].frontier.xy[0], 4), y=round(chosen[r].frontier.xy[1], 4)), task=chosen[r].task, score=round(chosen[r].P, 6))
@@ -116,7 +116,7 @@ def joint_plan(state: MissionState, cfg: PolicyConfig, ctx: FrontierContext, rob
     for r in robots:
         if r not in chosen and ctx.shortlists.get(r):
             chosen[r] = prev.get(r, ctx.shortlists[r][0])
-    return _plan(chosen, q, kept, ctx)
+    return plan_from(chosen, q, kept, ctx)
 
 
 def plan_exploration(state: MissionState, cfg: PolicyConfig, robots: Sequence[str], cache: PlanCache | None = None) -> ExplorationPlan:
@@ -126,6 +126,8 @@ def plan_exploration(state: MissionState, cfg: PolicyConfig, robots: Sequence[st
     policy call (``planning.PlanCache``); it changes no result.
     """
     strategy = cfg.exploration.strategy
+    if strategy == "co_navgpt":
+        raise ValueError("co_navgpt goals come from a planner model (engine.policies.conavgpt), not from plan_exploration")
     ids = planning_robots(state, cfg, robots)
     ctx = build_context(state, cfg, ids, cache) if ids else None
     if ctx is None or not ctx.frontiers:
@@ -138,4 +140,4 @@ def plan_exploration(state: MissionState, cfg: PolicyConfig, robots: Sequence[st
         chosen = cost_utility_assignment(ctx, ids, cfg.exploration.cost_utility_beta)
     else:
         chosen = no_joint_assignment(ctx, ids)
-    return _plan(chosen, _tuple_q(ctx, cfg, chosen), False, ctx)
+    return plan_from(chosen, _tuple_q(ctx, cfg, chosen), False, ctx)

@@ -1,7 +1,8 @@
 """Named policy presets: CoRelNav, its ablations and the baselines (Tables I–III).
 
-Each preset is a set of overrides on the default ``PolicyConfig``; ``--set`` applies
-on top. ``single-agent`` also trims the mission to its first robot (see
+Each preset is a set of overrides on the default ``PolicyConfig``; ``--set`` (and
+``--protocol``) applies on top. External baselines get the paper's protocol for them,
+``tasks.protocol = sequential`` (Sec. IV-A): the next task only after the previous one ended. ``single-agent`` also trims the mission to its first robot (see
 ``prepare_mission``), so the ablation really has one robot, not an idle second one.
 """
 
@@ -25,6 +26,11 @@ PRESETS: dict[str, dict[str, Any]] = {
     "no-crossnode": {"verify.cross_node": False},
     # Table II baselines
     "embedding": {"verify.enabled": False},
+    # Co-NavGPT (Yu et al., 2025), an external baseline of Table I: a planner model assigns
+    # the frontiers over the shared map (engine.policies.conavgpt; offline a stand-in,
+    # adapters.models.planner); the first detection of a target's category is taken as it,
+    # no relation verification; tasks issued one after another (the paper's protocol)
+    "co-navgpt": {"exploration.strategy": "co_navgpt", "verify.enabled": False, "tasks.protocol": "sequential"},
     # In the spirit of VLN-Game (Dual): uncoordinated robots verifying from single
     # views. An approximation, not VLN-Game: the robots still share the map.
     "dual-independent": {"exploration.strategy": "no_joint", "verify.cross_node": False, "shortlist.w_h": 0.0},

@@ -29,7 +29,7 @@ def on_model_responded(state: MissionState, e: ModelResponded) -> MissionState:
             if i < e.vectors.shape[0]:
                 embeddings[str(text)] = frozen_array(e.vectors[i])
     answered = cache.answered
-    if req is not None and req.kind == "verify_relation":
+    if req is not None and req.kind in ("verify_relation", "assign_frontiers"):
         answered = {**answered, e.request_id: req}
     responses = dict(cache.responses)
     responses[e.request_id] = Answer(

@@ -12,6 +12,7 @@ from engine.events.types import (
     FrameObserved,
     GoalsAssigned,
     ObservationRejected,
+    PlannerAnswerApplied,
     RobotStatusChanged,
 )
 from engine.reducers.association import fold_view, merge_due, merge_now
@@ -96,3 +97,8 @@ def on_goals(state: MissionState, e: GoalsAssigned) -> MissionState:
     for a in e.assignments:
         s = s.with_robot(replace(s.robot(a.robot), goal_task=a.task))
     return s
+
+
+def on_planner_answer(state: MissionState, e: PlannerAnswerApplied) -> MissionState:
+    """The planner answer the next goals are made from is spent (Co-NavGPT)."""
+    return replace(state, planner_applied=e.request_id)

@@ -329,7 +329,8 @@ class ModelCache:
     asked: dict[tuple[str, int], int] = field(default_factory=dict)
     #: every request recorded so far (a fresh request id takes this number)
     n_requests: int = 0
-    #: answered verification requests, kept so a judgment sees exactly what was asked
+    #: answered verification and planner requests, kept so a judgment (or a planner's
+    #: frontier numbers) is read against exactly what was asked
     answered: dict[str, ModelRequested] = field(default_factory=dict)
     tokens: int = 0
     failures: int = 0
@@ -374,6 +375,9 @@ class MissionState:
     models: ModelCache = ModelCache()
     assignments: tuple[Assignment, ...] = ()
     assignment_q: float = 0.0
+    #: the last planner answer (``assign_frontiers`` request id) that goals were made
+    #: from: a newer answer is still to be applied (Co-NavGPT)
+    planner_applied: str | None = None
     #: per-tick counter of policy rounds, so a policy knows which round it is in
     round: int = 0
     #: the thresholds reducers fold with, from the logged policy config
