@@ -21,7 +21,12 @@ from openai_stub import StubServer
 
 from adapters.models.embedders import HashingEmbedder
 from adapters.models.llm import LLMPlanner, plan_messages
-from adapters.models.planner import PlannerSchemaError, StandInPlanner, best_assignment, validate_assignment
+from adapters.models.planner import (
+    PlannerSchemaError,
+    StandInPlanner,
+    best_assignment,
+    validate_assignment,
+)
 from adapters.sim.episodes import generate_episode
 from corelnav.backends import make_adapter
 from corelnav.providers import build_gateway, models_info

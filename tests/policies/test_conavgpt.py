@@ -23,7 +23,13 @@ from corelnav.backends import make_adapter
 from corelnav.providers import build_gateway, models_info
 from engine.events.base import Event
 from engine.events.log import read_log
-from engine.events.types import GoalsAssigned, ModelRequested, PlannerAnswerApplied, TaskClosed, TasksRegistered
+from engine.events.types import (
+    GoalsAssigned,
+    ModelRequested,
+    PlannerAnswerApplied,
+    TaskClosed,
+    TasksRegistered,
+)
 from engine.gateway import Gateway, ProviderAnswer
 from engine.mission import Mission
 from engine.policies.allocation import greedy_assignment
