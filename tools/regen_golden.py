@@ -19,7 +19,7 @@ from engine.policies.presets import make_policy, prepare_mission
 from engine.runtime import run_mission
 
 GOLDEN = Path(__file__).resolve().parents[1] / "tests" / "golden"
-CASES = (("mixed", 2, "corelnav", 50), ("relational", 4, "no-crossnode", 40))
+CASES = (("mixed", 2, "corelnav", 50), ("relational", 4, "no-crossnode", 40), ("objnav2", 0, "co-navgpt", 40))
 
 
 def main() -> None:

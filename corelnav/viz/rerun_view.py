@@ -59,7 +59,7 @@ from corelnav.viz.timeline import (
     panorama_strip,
     robot_color,
     snapshots,
-    verify_roi,
+    verify_settings,
 )
 from engine.events.base import CameraIntrinsics, Event, Pose
 from engine.events.types import FrameObserved, MissionStarted, TasksRegistered
@@ -142,7 +142,8 @@ class RerunWriter:
         self.start = start
         head: list[Event] = [start] if start is not None else []
         self.field_cfg = field_config(head)
-        self.roi_m = verify_roi(head)
+        self.verify = verify_settings(head)
+        self.roi_m = self.verify.roi_m
         self.field_every = max(1, field_every)
         self.stats = ViewStats()
         self.last = _Last()
@@ -293,7 +294,7 @@ class RerunWriter:
             base = f"verification/{j.event.task}"
             level = "INFO" if j.event.answer == "YES" and j.event.gate else "WARN" if j.event.answer == "UNCERTAIN" else "DEBUG"
             self.log(f"{base}/log", rr.TextLog(judgment_text(j), level=level))
-            img = evidence_image(j, self.roi_m)
+            img = evidence_image(j, self.roi_m, self.verify.node_points == "at_node", self.verify.surface_rows)
             if img is not None:
                 self.log(f"{base}/evidence", rr.Image(img))
         for t in snap.state.tasks:

@@ -31,7 +31,7 @@ from engine.events.types import (
     PanoramaCaptured,
     VerificationJudged,
 )
-from engine.policies.config import FieldConfig, PolicyConfig
+from engine.policies.config import FieldConfig, PolicyConfig, VerifyConfig, logged_config
 from engine.reducers import reduce
 from engine.reducers.state import FREE, OCCUPIED, UNKNOWN, MissionState, OccupancyMap
 
@@ -273,7 +273,7 @@ def judgment_text(j: Judgment) -> str:
     return f"tick {e.tick} task {e.task}: #{e.target_id} {cat} from nodes {list(e.nodes)} ({mode}) -> {e.answer}; {gate}{extra}"
 
 
-def evidence_image(j: Judgment, roi_m: float) -> np.ndarray | None:
+def evidence_image(j: Judgment, roi_m: float, at_node: bool = False, surface_rows: bool = True) -> np.ndarray | None:
     """The evidence image of a verification: the logged one, else re-rendered from the state.
 
     Re-rendering uses the engine's own ``render_evidence`` on the state the judgment was
@@ -297,12 +297,17 @@ def evidence_image(j: Judgment, roi_m: float) -> np.ndarray | None:
     except KeyError:
         return None
     aggregated = e.aggregated or len(e.nodes) > 1
-    ev = build_evidence(st, task, e.target_id, tuple(e.nodes), aggregated, roi_m)
+    ev = build_evidence(st, task, e.target_id, tuple(e.nodes), aggregated, roi_m, surface_rows, at_node)
     return render_evidence(st, ev)
 
 
 def verify_roi(events: Sequence[Event]) -> float:
     """``verify.roi_m`` of the logged policy (evidence re-rendering needs it)."""
+    return verify_settings(events).roi_m
+
+
+def verify_settings(events: Sequence[Event]) -> VerifyConfig:
+    """The logged policy's verification settings (ROI, rows, node snapshots), as it ran."""
     if events and isinstance(events[0], MissionStarted):
-        return PolicyConfig.model_validate(events[0].policy).verify.roi_m
-    return PolicyConfig().verify.roi_m
+        return logged_config(events[0].policy).verify
+    return PolicyConfig().verify

@@ -144,6 +144,12 @@ class VerifyConfig(Section):
         "boxes do); centres alone make every box a voxel short and passed under(bed, lamp) for a lamp on a nightstand "
         "beside the bed. Logs recorded before it replay with false",
     )
+    node_points: Literal["at_node", "live"] = Field(
+        "at_node",
+        description="single-node evidence E_n(h): each instance's points as they were when node n was made (the paper's "
+        "E_n), or the live point cache (live: what later views, by any robot, added too; then w/o cross-node "
+        "aggregation still saw what aggregation would have brought). Logs before it replay with live",
+    )
     send_resolution: bool = Field(
         True,
         description="the request states the rows' voxel side (resolution_m); the geometric verifier then allows half a "
@@ -168,6 +174,14 @@ class TargetConfig(Section):
         description="a robot closes on its target this much inside the success distance (1.0 m less two cells) of the "
         "observed footprint: the map is off the world by the localization error. With none (logs before it), four "
         "realistic-noise episodes closed 1.00-1.08 m from the true object, believing they were 0.9 m from it",
+    )
+    seen_side_at_approach: bool = Field(
+        True,
+        description="a robot within arrive_m of an approach pose on a flat target's seen side counts as on that side: "
+        "the follower stops up to its reach radius short, and 0.1 m behind the seen plane of a partly seen armchair a "
+        "robot at its approach pose neither closed (not on the seen side) nor stepped (already within reach) for 580 "
+        "ticks. A robot behind the wall a target hangs on is at least the clearance plus the wall away from any "
+        "approach pose. Logs before it replay with false",
     )
     footprint_above_floor: bool = Field(
         True,
@@ -312,9 +326,11 @@ def parse_set_options(items: tuple[str, ...] | list[str]) -> dict[str, str]:
 ABSENT_IN_OLD_LOGS: dict[tuple[str, str], Any] = {
     ("verify", "surface_rows"): False,
     ("verify", "send_resolution"): False,
+    ("verify", "node_points"): "live",
     ("target", "final_heading_tol_deg"): 15.0,
     ("target", "success_margin_m"): 0.0,
     ("target", "footprint_above_floor"): False,
+    ("target", "seen_side_at_approach"): False,
 }
 
 

@@ -5,7 +5,9 @@ points along the bearing from node ``v_n`` to the target centroid and whose cent
 lies between node and target, at ``min(d/2, ROI_CENTRE_OFFSET_M)`` in front of the
 target (``d`` = node-target distance): the target and its surroundings stay inside
 even when the node is far. ``E_n(h)`` holds every instance of ``I_n`` (seen from the
-node's panorama) plus the target, with its point cache clipped to the ROI.
+node's panorama) plus the target, with its points as they were when the node was made
+(``TopoNode.points``; the live cache for logs before ``verify.node_points``) clipped to
+the ROI.
 
 Aggregate (Eq. 6): ``R_h = U_n ROI_n`` over the hypothesis' nodes and
 ``P_agg_j = P_live_j ∩ R_h`` for *every* instance of ``I_t`` (the latest point cache at
@@ -180,11 +182,16 @@ def build_evidence(
     aggregated: bool,
     roi_m: float,
     surface_rows: bool = True,
+    at_node: bool = False,
 ) -> Evidence:
     """``E_n(h)`` for one node (``aggregated=False``) or ``E_h^agg`` over ``nodes`` (Eq. 6).
 
     ``surface_rows``: the rows box surfaces, half a voxel (``state.rules.voxel_m``) beyond
     the points' centres (:func:`_row`); false only for logs recorded before it.
+    ``at_node``: single-node evidence draws each instance's points from the node's
+    snapshot (``TopoNode.points``: as they were when the node was made, the paper's
+    ``E_n``); an instance the node has no snapshot of (a target first confirmed later)
+    keeps its live points. The aggregate always uses the live cache (Eq. 6's ``P_live``).
     """
     if not nodes:
         raise ValueError("evidence needs at least one node")
@@ -199,11 +206,16 @@ def build_evidence(
         members = set(topo_nodes[0].visible) | {target_id}
     grow_m = state.rules.voxel_m / 2.0 if surface_rows else 0.0
     rows = []
+    snapshot = not aggregated and at_node
     for iid in sorted(members):
         inst = state.instances.get(iid)
-        if inst is None or inst.core_points.shape[0] == 0:
+        if inst is None:
             continue
-        core = inst.core_points
+        core = topo_nodes[0].points_of(iid) if snapshot else None
+        if core is None:
+            core = inst.core_points
+        if core.shape[0] == 0:
+            continue
         pts = core[in_region(core[:, :2].astype(np.float64), rois)]
         if pts.shape[0] < MIN_POINTS and not (iid == target_id and pts.shape[0] > 0):
             continue

@@ -449,7 +449,8 @@ def arrivals(state: MissionState, cfg: PolicyConfig) -> list[TaskClosed]:
 
     That is: within ``arrive_m`` of the approach pose with the target's observed footprint
     inside ``SUCCESS_M`` (less two cells) and the robot on the side the target was seen
-    from (:func:`on_seen_side`), or anywhere near the approach once that holds
+    from (:func:`on_seen_side`; or its approach pose on that side, ``target.seen_side_at_approach``:
+    the follower stops up to its reach radius short of it), or anywhere near the approach once that holds
     after final steps (:func:`final_steps`), or at the approach pose when no step toward
     the target is possible (the closest the robot can get).
     """
@@ -460,7 +461,12 @@ def arrivals(state: MissionState, cfg: PolicyConfig) -> list[TaskClosed]:
             continue
         r = state.robot(t.robot)
         at_approach = math.hypot(r.pose.x - t.approach.x, r.pose.y - t.approach.y) <= cfg.target.arrive_m
-        close_enough = t.instance in state.instances and target_gap(state, r, t.instance, _floor_z(state, cfg.target)) <= reach and on_seen_side(state, r, t.instance)
+        close_enough = (
+            t.instance in state.instances
+            and target_gap(state, r, t.instance, _floor_z(state, cfg.target)) <= reach
+            and (on_seen_side(state, r, t.instance) or (cfg.target.seen_side_at_approach and at_approach
+                                                         and bool(in_front(state.instances[t.instance], t.approach.x, t.approach.y))))
+        )
         if (close_enough and (at_approach or _near_approach(r, t.approach, cfg))) or (
             at_approach and (t.instance not in state.instances or _step_toward(state, cfg, r, t.instance) is None)
         ):

@@ -91,7 +91,8 @@ def request_payload(
 
 def evidence_for(state: MissionState, plan: VerifyPlan, cfg: PolicyConfig) -> Evidence:
     return build_evidence(
-        state, state.task(plan.task).spec, plan.target_id, plan.nodes, plan.aggregated, cfg.verify.roi_m, cfg.verify.surface_rows
+        state, state.task(plan.task).spec, plan.target_id, plan.nodes, plan.aggregated, cfg.verify.roi_m, cfg.verify.surface_rows,
+        at_node=cfg.verify.node_points == "at_node",
     )
 
 

@@ -578,11 +578,15 @@ def rename(state: MissionState, renamed: dict[int, int]) -> MissionState:
         sectors: dict[int, set[int]] = {}
         for iid, yaws in n.sectors:
             sectors.setdefault(r(iid), set()).update(yaws)
+        points: dict[int, list[np.ndarray]] = {}
+        for iid, pts in n.points:
+            points.setdefault(r(iid), []).append(pts)
         nodes.append(
             replace(
                 n,
                 visible=frozenset(r(i) for i in n.visible),
                 sectors=tuple(sorted((i, tuple(sorted(y))) for i, y in sectors.items())),
+                points=tuple((i, p[0] if len(p) == 1 else frozen_array(np.unique(np.concatenate(p), axis=0))) for i, p in sorted(points.items())),
             )
         )
     hyps: dict[tuple[str, int], Hypothesis] = {}

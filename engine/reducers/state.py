@@ -202,7 +202,10 @@ class TopoNode:
     """A topology node ``v_n``: pose, panorama evidence, visible instance set ``I_n``.
 
     ``sectors`` maps instance id to the panorama view yaws (degrees, rounded) it was seen
-    in: the observed sectors ``D_h`` of hypotheses are drawn from them.
+    in: the observed sectors ``D_h`` of hypotheses are drawn from them. ``points`` holds,
+    per instance of ``I_n``, its points (``core_points``) as they were when the node was
+    made: the single-node evidence ``E_n`` of the paper, which later views, by this robot
+    or another, do not enter (``verify.node_points``).
     """
 
     id: int
@@ -213,6 +216,14 @@ class TopoNode:
     categories: tuple[str, ...]
     sectors: tuple[tuple[int, tuple[int, ...]], ...]
     text: str
+    points: tuple[tuple[int, np.ndarray], ...] = ()
+
+    def points_of(self, instance: int) -> np.ndarray | None:
+        """The instance's points when the node was made (None: not in ``I_n`` then)."""
+        for iid, pts in self.points:
+            if iid == instance:
+                return pts
+        return None
 
     def sector_map(self) -> dict[int, tuple[int, ...]]:
         return dict(self.sectors)

@@ -15,7 +15,7 @@ import numpy as np
 from engine.events.types import PanoramaCaptured
 from engine.reducers.association import fold_view, merge_now
 from engine.reducers.occupancy import fold_frames
-from engine.reducers.state import MissionState, Topology, TopoNode
+from engine.reducers.state import MissionState, Topology, TopoNode, frozen_array
 
 
 def node_text(categories: list[str]) -> str:
@@ -78,4 +78,10 @@ def on_panorama(state: MissionState, e: PanoramaCaptured) -> MissionState:
             edges.add((n.id, nid))
     topo = Topology(nodes=(*state.topology.nodes, node), edges=frozenset(edges))
     robot = replace(robot, pose=e.pose, last_panorama_tick=e.tick)
-    return merge_now(replace(s.with_robot(robot), topology=topo, occupancy=occ), e.tick)
+    s = merge_now(replace(s.with_robot(robot), topology=topo, occupancy=occ), e.tick)
+    # E_n: the node's instances as this panorama (and the merge it triggered) left them
+    made = s.topology.nodes[nid]
+    records = {**s.tentative, **s.instances}
+    points = tuple((iid, frozen_array(records[iid].core_points)) for iid in sorted(made.visible) if iid in records)
+    nodes = (*s.topology.nodes[:nid], replace(made, points=points), *s.topology.nodes[nid + 1 :])
+    return replace(s, topology=replace(s.topology, nodes=nodes))

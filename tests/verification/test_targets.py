@@ -19,6 +19,7 @@ from engine.policies.targets import (
     assign_targets,
     carrier_of,
     cost_matrix,
+    final_steps,
     hungarian,
     reapproach,
 )
@@ -239,3 +240,26 @@ def test_a_robot_behind_the_wall_a_target_hangs_on_does_not_close_there() -> Non
     there = s.with_robot(replace(s.robot("r0"), pose=Pose(x=3.75, y=4.0)))
     (closed,) = arrivals(there, cfg)
     assert closed.task == "t2" and closed.instance == 7
+
+
+def test_a_robot_stopped_short_of_its_approach_pose_closes_on_the_seen_side_it_was_sent_to() -> None:
+    """A partly seen armchair (a 0.1 m sliver, seen from the east, so it has a side): the
+    approach pose is on that side, and the follower stopped 0.16 m short of it, 0.1 m
+    behind the sliver's plane and 0.53 m from its box. Not on the seen side, and already
+    within reach so no final step: before ``target.seen_side_at_approach`` it stood there
+    for 580 ticks. Within ``arrive_m`` of an approach pose on the seen side it closes; 0.6
+    m from it, as behind a wall, it still does not."""
+    cfg = PolicyConfig()
+    chair = replace(inst(7, "armchair", (4.0, 4.0, 0.4, 4.1, 4.5, 0.9)), seen_from=(3.0, 0.2, 3))
+    assert chair.seen_side == (1.0, 0.0)
+    s = make_state([TaskSpec(id="t3", text="find an armchair", target="armchair")], [chair], [], robots=[("r0", 1.0, 4.0)])
+    approach = Waypoint(x=4.09, y=3.45, yaw=1.6)
+    s = verified(s, "t3", 7).with_task(replace(s.task("t3"), status="assigned", instance=7, robot="r0", approach=approach))
+    short = s.with_robot(replace(s.robot("r0"), pose=Pose(x=3.95, y=3.37, yaw=1.57)))
+    (closed,) = arrivals(short, cfg)
+    assert closed.task == "t3" and closed.instance == 7
+    before = PolicyConfig.model_validate({**cfg.model_dump(), "target": {**cfg.target.model_dump(), "seen_side_at_approach": False}})
+    assert arrivals(short, before) == []
+    assert final_steps(short, before) == [], "and no step either: the livelock"
+    far = s.with_robot(replace(s.robot("r0"), pose=Pose(x=3.6, y=3.9, yaw=0.0)))  # 0.67 m from the approach pose, behind
+    assert arrivals(far, cfg) == []
