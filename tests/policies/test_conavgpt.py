@@ -37,7 +37,8 @@ from engine.policies.conavgpt import described_frontiers
 from engine.policies.exploration import planning_robots
 from engine.policies.presets import make_policy, policy_from_log
 from engine.policies.shortlists import build_context
-from engine.reducers import fold
+from engine.reducers import fold, reduce
+from engine.reducers.state import MissionState
 from engine.replay import replay
 from engine.runtime import run_mission
 
@@ -83,10 +84,13 @@ def test_the_planner_is_asked_with_the_largest_frontiers_and_every_robots_distan
     events = _run(tmp_path, "co-navgpt", ticks=40)
     policy = policy_from_log(events[0].preset, events[0].policy)
     cfg = policy.config
-    asked = [(i, e) for i, e in enumerate(events) if isinstance(e, ModelRequested) and e.kind == "assign_frontiers"]
-    assert len(asked) >= 2
-    for i, req in asked:
-        state = fold(events[:i])
+    asked = 0
+    state = MissionState()
+    for req in events:  # every event; the planner requests are checked against the state they were made in
+        if not (isinstance(req, ModelRequested) and req.kind == "assign_frontiers"):
+            state = reduce(state, req)
+            continue
+        asked += 1
         ids = planning_robots(state, cfg, req.refs["robots"])
         ctx = build_context(state, cfg, ids)
         assert ctx is not None
@@ -98,6 +102,8 @@ def test_the_planner_is_asked_with_the_largest_frontiers_and_every_robots_distan
         assert all(set(f["distance_m"]) == set(ids) for f in fr)
         assert [r["id"] for r in req.payload["robots"]] == ids
         assert req.payload["tasks"] == [t.spec.text for t in state.tasks if t.status in ("open", "verified")]
+        state = reduce(state, req)
+    assert asked >= 2
     # each answer is applied once, by the round after it, and the goals are the planner's
     applied = [e for e in events if isinstance(e, PlannerAnswerApplied)]
     assert applied and len({a.request_id for a in applied}) == len(applied)

@@ -22,7 +22,7 @@ from engine.events.log import read_log
 from engine.events.types import ModelRequested, PanoramaCaptured
 from engine.policies.evidence import build_evidence
 from engine.policies.presets import make_policy, policy_from_log
-from engine.reducers import fold, reduce
+from engine.reducers import reduce
 from engine.reducers.state import MissionState
 from engine.replay import replay
 from engine.runtime import run_mission
@@ -71,11 +71,14 @@ def test_a_single_node_request_holds_the_nodes_points_not_those_seen_after_it(no
     events = no_crossnode_log
     policy = policy_from_log(events[0].preset, events[0].policy)
     assert policy.config.verify.node_points == "at_node" and not policy.config.verify.cross_node
-    single = [(i, e) for i, e in enumerate(events) if isinstance(e, ModelRequested) and e.kind == "verify_relation" and not e.payload["aggregated"]]
-    assert single, "no single-node request"
+    single = 0
     differs = 0
-    for i, req in single:
-        state = fold(events[:i])
+    state = MissionState()
+    for req in events:  # every event; the single-node requests are checked against the state they were made in
+        if not (isinstance(req, ModelRequested) and req.kind == "verify_relation" and not req.payload["aggregated"]):
+            state = reduce(state, req)
+            continue
+        single += 1
         (region,) = req.payload["roi"]["regions"]
         task = state.task(req.payload["task"]["id"]).spec
         snap = build_evidence(state, task, req.payload["target_id"], (region["node"],), False, policy.config.verify.roi_m, at_node=True)
@@ -83,5 +86,7 @@ def test_a_single_node_request_holds_the_nodes_points_not_those_seen_after_it(no
         assert req.payload["instances"] == [dict(r) for r in snap.rows]
         if [dict(r) for r in live.rows] != req.payload["instances"]:
             differs += 1
+        state = reduce(state, req)
+    assert single, "no single-node request"
     assert differs > 0, "every request would have been the same from the live cache: the test shows nothing"
     assert replay(events, policy).divergence is None
