@@ -153,3 +153,25 @@ def test_inspect_timeline_explains_each_verdict(run_log: Path) -> None:
         assert v["answer"] in ("YES", "NO", "UNCERTAIN") and isinstance(v["gate"], bool) and v["why"]
     text = CliRunner().invoke(main, ["inspect", str(run_log), "--timeline"]).output
     assert "verdict" in text and "gate=" in text
+
+
+def test_protocol_is_how_the_tasks_reach_the_method_and_the_log_records_it(mission_file: Path, tmp_path: Path) -> None:
+    """``--protocol sequential`` gives any preset the paper's protocol for external
+    baselines (one task, the next after it closed); ``--protocol pool`` gives co-navgpt
+    CoRelNav's shared pool; without it each preset keeps its own."""
+    from engine.events.log import read_log
+    from engine.events.types import TasksRegistered
+
+    def registered(*args: str) -> tuple[str, list[list[str]]]:
+        log = tmp_path / f"{'-'.join(args) or 'default'}.mcap"
+        res = CliRunner().invoke(main, ["run", str(mission_file), "--out", str(log), "--ticks", "2", *args])
+        assert res.exit_code == 0, res.output
+        events, _ = read_log(log)
+        return events[0].policy["tasks"]["protocol"], [[t.id for t in e.tasks] for e in events if isinstance(e, TasksRegistered)]
+
+    assert registered() == ("pool", [["t0", "t1"]])
+    assert registered("--protocol", "sequential") == ("sequential", [["t0"]])
+    assert registered("--policy", "co-navgpt") == ("sequential", [["t0"]])
+    assert registered("--policy", "co-navgpt", "--protocol", "pool") == ("pool", [["t0", "t1"]])
+    bad = CliRunner().invoke(main, ["run", str(mission_file), "--protocol", "relay", "--ticks", "2"])
+    assert bad.exit_code == 2 and "relay" in bad.output
