@@ -331,6 +331,8 @@ def log_summary(path: str, instances: bool = False, rescore: bool = False) -> di
                 r["first"] = {"tick": e.tick, "stream": e.stream, "reason": e.reason, "where": e.where}
     timelines = task_timeline(events, outcome.get("score") if isinstance(outcome.get("score"), dict) else None)
     return {
+        # a planner model's frontier assignments (co-navgpt): asked, applied, and why robots fell back
+        **({"planner": planner} if (planner := _planner_summary(events)) is not None else {}),
         "log": path,
         "mission": start.mission.get("name"),
         "preset": start.preset,
@@ -379,12 +381,45 @@ def inspect(log: str, as_json: bool, timeline: bool, rescore: bool) -> None:
         where = f" ({f['where']})" if f["where"] else ""
         click.echo(f"  {robot}: {r['count']} message(s) refused; first at tick {f['tick']}{where}: {f['reason']}")
     _print_outcome(info["outcome"])
+    _print_planner(info.get("planner"))
     if info["outcome"].get("rescored"):
         click.echo("  (scored by this version's scorer, not the one that recorded the log)")
     click.echo(f"  digest: {info['digest']}")
     if timeline:
         _print_timelines(info["timelines"], info["outcome"].get("score"))
         _print_instances(info.get("instances") or {})
+
+
+def _planner_summary(events: list[Any]) -> dict[str, Any] | None:
+    """``assign_frontiers`` traffic of a log: requests, failed answers, answers applied, and
+    per robot the fallbacks to its nearest frontier by reason (None: no planner was asked)."""
+    from engine.events.types import ModelRequested, ModelResponded, PlannerAnswerApplied
+
+    asked = sum(1 for e in events if isinstance(e, ModelRequested) and e.kind == "assign_frontiers")
+    if not asked:
+        return None
+    answers = [e for e in events if isinstance(e, ModelResponded) and e.kind == "assign_frontiers"]
+    applied = [e for e in events if isinstance(e, PlannerAnswerApplied)]
+    fallbacks: dict[str, dict[str, int]] = {}
+    first: dict[str, int] = {}
+    for a in applied:
+        for robot, why in a.fallbacks.items():
+            per = fallbacks.setdefault(robot, {})
+            per[why] = per.get(why, 0) + 1
+            first.setdefault(robot, a.tick)
+    return {"requests": asked, "failed_answers": sum(1 for a in answers if not a.ok), "applied": len(applied),
+            "fallbacks": {r: dict(sorted(v.items())) for r, v in sorted(fallbacks.items())}, "first_fallback_tick": dict(sorted(first.items()))}
+
+
+def _print_planner(planner: dict[str, Any] | None) -> None:
+    if planner is None:
+        return
+    n = sum(sum(v.values()) for v in planner["fallbacks"].values())
+    click.echo(f"  planner: {planner['requests']} requests, {planner['failed_answers']} failed answers, {planner['applied']} applied; "
+               f"{n} robot goal(s) fell back to the nearest frontier")
+    for robot, reasons in planner["fallbacks"].items():
+        for why, count in reasons.items():
+            click.echo(f"    {robot} ×{count}: {why}")
 
 
 def _stories(state: Any, timelines: dict[str, list[dict[str, Any]]]) -> dict[str, Any]:

@@ -213,6 +213,16 @@ def test_co_navgpt_with_an_llm_planner_runs_a_whole_mission_survives_bad_answers
     requests = [e for e in events if isinstance(e, ModelRequested) and e.kind == "assign_frontiers"]
     assert len(requests) == len(answers) == planner_llm.n
     assert KEY not in out.read_bytes().decode("latin-1")
+    # `corelnav inspect` tells what the planner did and why robots fell back
+    from corelnav.cli import log_summary
+
+    summary = log_summary(str(out))["planner"]
+    assert summary["requests"] == len(requests) and summary["failed_answers"] == len(bad) == 3
+    assert summary["applied"] == len(applied)
+    for robot in ("r0", "r1"):
+        reasons = summary["fallbacks"][robot]
+        assert sum(reasons.values()) == sum(robot in a.fallbacks for a in applied)
+        assert any("not JSON" in why for why in reasons) and any("timeout" in why for why in reasons)
     planner_llm.close()  # replay must not need the network
     rep = replay(events, policy_from_log(events[0].preset, events[0].policy))
     assert rep.divergence is None
@@ -222,3 +232,11 @@ def test_a_planner_endpoint_that_is_down_is_a_recorded_transport_failure() -> No
     spec = LLMSpec(base_url="http://127.0.0.1:9/v1", timeout_s=0.2, max_retries=0, backoff_s=0.0)
     ans = LLMPlanner(spec).call("assign_frontiers", _payload())
     assert not ans.ok and ans.transport_failure
+
+
+def test_inspect_says_nothing_of_a_planner_where_none_was_asked() -> None:
+    from corelnav.cli import log_summary
+
+    golden = Path(__file__).resolve().parents[1] / "golden"
+    assert "planner" not in log_summary(str(golden / "mixed-2-corelnav.mcap"))
+    assert log_summary(str(golden / "objnav2-0-co-navgpt.mcap"))["planner"]["requests"] >= 1
