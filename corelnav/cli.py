@@ -400,15 +400,12 @@ def _planner_summary(events: list[Any]) -> dict[str, Any] | None:
         return None
     answers = [e for e in events if isinstance(e, ModelResponded) and e.kind == "assign_frontiers"]
     applied = [e for e in events if isinstance(e, PlannerAnswerApplied)]
-    fallbacks: dict[str, dict[str, int]] = {}
-    first: dict[str, int] = {}
+    fallbacks: dict[str, Counter[str]] = {}
     for a in applied:
         for robot, why in a.fallbacks.items():
-            per = fallbacks.setdefault(robot, {})
-            per[why] = per.get(why, 0) + 1
-            first.setdefault(robot, a.tick)
+            fallbacks.setdefault(robot, Counter())[why] += 1
     return {"requests": asked, "failed_answers": sum(1 for a in answers if not a.ok), "applied": len(applied),
-            "fallbacks": {r: dict(sorted(v.items())) for r, v in sorted(fallbacks.items())}, "first_fallback_tick": dict(sorted(first.items()))}
+            "fallbacks": {r: dict(sorted(v.items())) for r, v in sorted(fallbacks.items())}}
 
 
 def _print_planner(planner: dict[str, Any] | None) -> None:

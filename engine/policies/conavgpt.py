@@ -15,7 +15,7 @@ carry what the walls told the model about reachability). The answer has a JSON s
 Frontier numbers are the request's. A robot the answer leaves without a usable frontier —
 the answer failed (malformed, a timeout), names no frontier for it, or names one that is
 not described or that it cannot reach — goes to its nearest frontier instead (Greedy's
-rule: nearest by path, another robot's goal avoided), and ``GoalsAssigned.fallbacks``
+rule: nearest by path, another robot's goal avoided), and ``PlannerAnswerApplied.fallbacks``
 records why. Co-NavGPT itself crashed on a malformed answer.
 """
 
