@@ -18,7 +18,7 @@ PRESETS: tuple[str, ...] = (
     "no-crossnode",
     "embedding",
     "co-navgpt",
-    "dual-independent",
+    "vln-game-dual",
 )
 
 #: ``engine.policies.config.TasksConfig.protocol``

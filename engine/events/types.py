@@ -6,7 +6,7 @@ Grouped by where they come from:
 * observations (adapters): ``FrameObserved``, ``PanoramaCaptured``, ``ActionExecuted``,
   ``RobotStatusChanged``, ``OperatorInstructed``, ``ObservationRejected``
 * model traffic (gateway): ``ModelRequested`` (a decision), ``ModelResponded``
-* decisions (policies): ``PolicyInvoked``, ``TasksRegistered``, ``PlannerAnswerApplied``,
+* decisions (policies): ``PolicyInvoked``, ``RobotTurnBegan``, ``TasksRegistered``, ``PlannerAnswerApplied``,
   ``GoalsAssigned``, ``CandidateProposed``, ``VerificationJudged``, ``TargetAssigned``, ``TaskClosed``,
   ``CommandIssued``
 
@@ -298,6 +298,16 @@ class PolicyInvoked(Event):
     round: int
 
 
+class RobotTurnBegan(Event):
+    """The decisions that follow, until the next ``PolicyInvoked`` or ``RobotTurnBegan``,
+    are ``robot``'s own, made from its own view of the mission (``team.sharing = none``,
+    VLN-Game (Dual)); they fold into that view only (``engine/reducers/views.py``)."""
+
+    DECISION = True
+    type: Literal["RobotTurnBegan"] = "RobotTurnBegan"
+    robot: str
+
+
 class TasksRegistered(Event):
     DECISION = True
     type: Literal["TasksRegistered"] = "TasksRegistered"
@@ -422,6 +432,7 @@ EVENT_TYPES: tuple[type[Event], ...] = (
     ModelRequested,
     ModelResponded,
     PolicyInvoked,
+    RobotTurnBegan,
     TasksRegistered,
     PlannerAnswerApplied,
     GoalsAssigned,
@@ -446,6 +457,7 @@ AnyEvent = Annotated[
     | ModelRequested
     | ModelResponded
     | PolicyInvoked
+    | RobotTurnBegan
     | TasksRegistered
     | PlannerAnswerApplied
     | GoalsAssigned

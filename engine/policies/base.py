@@ -82,10 +82,13 @@ def model_request(
     """A ``ModelRequested`` decision with a fresh, deterministic id.
 
     The id is the kind and the number of requests recorded before it (``index`` counts
-    requests built from the same state): unique within a log and never parsed —
+    requests built from the same state; in a robot's own view, its requests, and the id
+    names the robot): unique within a log and never parsed —
     ``attempt`` and ``kind`` are fields of their own.
     """
-    rid = f"{kind}-{state.models.n_requests + index}"
+    n = state.models.n_requests + index
+    # a robot's own view counts only its own requests: its ids carry its name
+    rid = f"{kind}-{state.view_of}-{n}" if state.view_of is not None else f"{kind}-{n}"
     return ModelRequested(
         tick=state.tick,
         request_id=rid,

@@ -91,12 +91,15 @@ class JointConfig(Section):
 class ExplorationConfig(Section):
     """Which exploration strategy and how often it replans."""
 
-    strategy: Literal["corelnav", "greedy", "cost_utility", "no_joint", "co_navgpt"] = "corelnav"
+    strategy: Literal["corelnav", "greedy", "cost_utility", "no_joint", "co_navgpt", "vln_game"] = "corelnav"
     replan_every: int = Field(8, ge=1)
     cost_utility_beta: float = Field(1.0, ge=0.0, description="Julia et al. path-cost weight")
     goal_reached_m: float = Field(0.5, gt=0.0, description="an exploration goal counts as reached this close (policy and reducer alike)")
     planner_frontiers: int = Field(4, ge=1, le=16, description="co_navgpt: the largest frontiers described to the planner (Co-NavGPT: 4)")
     planner_objects: int = Field(24, ge=0, le=200, description="co_navgpt: at most this many mapped objects described (the nearest to a robot)")
+    vln_frontiers: int = Field(6, ge=1, description="vln_game: the frontiers nearest by path that are scored (VLN-Game: 6)")
+    vln_window_m: float = Field(1.5, gt=0.0, description="vln_game: a frontier scores the similarity of instances this far either side (VLN-Game: a 3 m window)")
+    vln_switch: float = Field(0.6, description="vln_game: the best-scoring frontier wins from this score up, else the nearest (MiniLM's scale)")
 
 
 class TasksConfig(Section):
@@ -108,6 +111,19 @@ class TasksConfig(Section):
     """
 
     protocol: Literal["pool", "sequential"] = "pool"
+
+
+class TeamConfig(Section):
+    """What the robots share.
+
+    ``shared``: one map, instance set, topology, hypotheses and task pool (CoRelNav and
+    its ablations). ``none``: nothing — each robot folds only its own observations into
+    its own view of the mission and decides from it alone (VLN-Game (Dual),
+    ``engine/reducers/views.py``); only the protocol's messages (the tasks issued, a
+    task's end) reach every robot.
+    """
+
+    sharing: Literal["shared", "none"] = "shared"
 
 
 class VerifyConfig(Section):
@@ -257,6 +273,7 @@ class PolicyConfig(BaseModel):
     joint: JointConfig = JointConfig()
     exploration: ExplorationConfig = ExplorationConfig()
     tasks: TasksConfig = TasksConfig()
+    team: TeamConfig = TeamConfig()
     verify: VerifyConfig = VerifyConfig()
     target: TargetConfig = TargetConfig()
     planning: PlanningConfig = PlanningConfig()

@@ -33,6 +33,7 @@ from engine.events.types import (
     GoalsAssigned,
     ModelRequested,
     PlannerAnswerApplied,
+    RobotTurnBegan,
     TaskSpec,
     TasksRegistered,
     Waypoint,
@@ -94,6 +95,15 @@ def unsafe_reason(state: MissionState, cmd: CommandIssued) -> str | None:
     return None
 
 
+def _safe(state: MissionState, e: Event) -> Event:
+    """``e``, or a stop naming the reason when it is a waypoint outside known free space."""
+    if isinstance(e, CommandIssued):
+        why = unsafe_reason(state, e)
+        if why is not None:
+            return CommandIssued(robot=e.robot, kind="stop", purpose="unsafe", task=e.task, note=why)
+    return e
+
+
 class _Emitter:
     """Collects decisions and folds each into a local state copy.
 
@@ -102,24 +112,54 @@ class _Emitter:
     """
 
     def __init__(self, state: MissionState, require_known_free: bool = True):
-        self.state = state
+        self._state = state
         self.out: list[Event] = []
         self.require_known_free = require_known_free
         #: traversability and distance fields shared by the stages of this call only
         self.cache = PlanCache()
 
-    def emit(self, events: Sequence[Event]) -> bool:
+    @property
+    def state(self) -> MissionState:
+        """The state the stages decide from (a robot's own view for ``_TurnEmitter``)."""
+        return self._state
+
+    def emit(self, events: Sequence[Event], checked: bool = False) -> bool:
         asked = False
         for e in events:
-            if self.require_known_free and isinstance(e, CommandIssued):
-                why = unsafe_reason(self.state, e)
-                if why is not None:
-                    e = CommandIssued(robot=e.robot, kind="stop", purpose="unsafe", task=e.task, note=why)
-            e = stamp(self.state, e)
+            if self.require_known_free and not checked:
+                e = _safe(self._state, e)
+            e = stamp(self._state, e)
             self.out.append(e)
-            self.state = reduce(self.state, e)
+            self._state = reduce(self._state, e)
             asked = asked or isinstance(e, ModelRequested)
         return asked
+
+
+class _TurnEmitter(_Emitter):
+    """One robot's turn when robots share nothing (``team.sharing = none``).
+
+    The stages see the robot's own view; its decisions are recorded after a
+    ``RobotTurnBegan`` and so fold into that view only. Waypoints are checked against
+    the robot's own map: the observer's map, which holds what its teammate saw, would
+    leak that knowledge into the decision.
+    """
+
+    def __init__(self, team: _Emitter, robot: str):
+        super().__init__(team.state, team.require_known_free)
+        self.team = team
+        self.robot = robot
+
+    @property
+    def state(self) -> MissionState:
+        return self.team.state.view(self.robot)
+
+    def emit(self, events: Sequence[Event], checked: bool = False) -> bool:
+        if not events:
+            return False
+        own = [_safe(self.state, e) if self.require_known_free else e for e in events]
+        if self.team.state.turn != self.robot:
+            self.team.emit([RobotTurnBegan(robot=self.robot)], checked=True)
+        return self.team.emit(own, checked=True)
 
 
 class CoRelNavPolicy:
@@ -141,12 +181,22 @@ class CoRelNavPolicy:
             return
         if not em.state.tasks:
             return
+        if self.config.team.sharing == "none":
+            if not em.state.views:
+                raise ValueError("team.sharing = none needs a state folded with per-robot views (a log recorded with shared robots cannot be continued so)")
+            for robot in em.state.robots:
+                self._robot_stages(_TurnEmitter(em, robot.id), em, last)
+            return
+        self._robot_stages(em, em, last)
+
+    def _robot_stages(self, em: _Emitter, team: _Emitter, last: bool) -> None:
+        """Stages 2-6 for the robots of ``em.state`` (all of them, or one in its own view)."""
         if self._embeddings(em) and not last:
             return
         if em.emit(verification_step(em.state, self.config)) and not last:
             return
         released = self._targets(em)
-        self._issue_next(em)
+        self._issue_next(team)
         self._explore(em, released)
         self._escape(em)
         self._panoramas(em)

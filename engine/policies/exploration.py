@@ -10,6 +10,7 @@ rollouts, shortlists ``P_i``), then dispatches on ``cfg.exploration.strategy``:
   ``joint.enabled = False`` it is the "w/o Joint Allocation" ablation (= ``no_joint``).
 * ``greedy`` (Visser et al.), ``cost_utility`` (Juliá et al.), ``no_joint``: see
   ``engine.policies.allocation``.
+* ``vln_game``: VLN-Game's own frontier choice, robot by robot (``engine.policies.vlngame``).
 * ``co_navgpt`` is not planned here: a planner model assigns the frontiers, one model
   round trip per plan (``engine.policies.conavgpt``; the policy asks and applies).
 
@@ -36,6 +37,7 @@ from engine.policies.allocation import (
 from engine.policies.config import PolicyConfig
 from engine.policies.planning import PlanCache
 from engine.policies.shortlists import Candidate, FrontierContext, build_context, shortlist_logs
+from engine.policies.vlngame import vln_game_assignment
 from engine.reducers.state import MissionState
 
 
@@ -138,6 +140,8 @@ def plan_exploration(state: MissionState, cfg: PolicyConfig, robots: Sequence[st
         chosen = greedy_assignment(ctx, ids, cfg.joint.min_separation_m)
     elif strategy == "cost_utility":
         chosen = cost_utility_assignment(ctx, ids, cfg.exploration.cost_utility_beta)
+    elif strategy == "vln_game":
+        chosen = vln_game_assignment(state, cfg, ctx, ids)
     else:
         chosen = no_joint_assignment(ctx, ids)
     return plan_from(chosen, _tuple_q(ctx, cfg, chosen), False, ctx)

@@ -31,9 +31,16 @@ PRESETS: dict[str, dict[str, Any]] = {
     # adapters.models.planner); the first detection of a target's category is taken as it,
     # no relation verification; tasks issued one after another (the paper's protocol)
     "co-navgpt": {"exploration.strategy": "co_navgpt", "verify.enabled": False, "tasks.protocol": "sequential"},
-    # In the spirit of VLN-Game (Dual): uncoordinated robots verifying from single
-    # views. An approximation, not VLN-Game: the robots still share the map.
-    "dual-independent": {"exploration.strategy": "no_joint", "verify.cross_node": False, "shortlist.w_h": 0.0},
+    # VLN-Game (Dual) (Yu et al., 2026), the external baseline of Table II: two robots
+    # that share nothing (each folds and decides from its own view, engine.reducers.views),
+    # each choosing frontiers as VLN-Game does (engine.policies.vlngame) and identifying
+    # candidates from single views; tasks issued one after another (the paper's protocol)
+    "vln-game-dual": {
+        "team.sharing": "none",
+        "exploration.strategy": "vln_game",
+        "verify.cross_node": False,
+        "tasks.protocol": "sequential",
+    },
 }
 
 

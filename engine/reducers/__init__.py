@@ -32,7 +32,7 @@ from engine.events.types import (
     TasksRegistered,
     VerificationJudged,
 )
-from engine.reducers import hypotheses, mission, models, robots, tasks, topology
+from engine.reducers import hypotheses, mission, models, robots, tasks, topology, views
 from engine.reducers.state import MissionState
 
 
@@ -70,11 +70,24 @@ REDUCERS: dict[type[Event], Callable[[MissionState, Any], MissionState]] = {
 }
 
 
-def reduce(state: MissionState, event: Event) -> MissionState:
-    """Fold one event into the state (pure)."""
+def _fold_one(state: MissionState, event: Event) -> MissionState:
     fn = REDUCERS.get(type(event))
     new = fn(state, event) if fn is not None else state
     return replace(new, tick=max(new.tick, event.tick), seq=event.seq)
+
+
+def reduce(state: MissionState, event: Event) -> MissionState:
+    """Fold one event into the state (pure).
+
+    Robots that share nothing (``rules.views``) each fold their own view as well, by
+    these same reducers (``engine/reducers/views.py``).
+    """
+    if state.views:
+        return views.split(state, event, _fold_one)
+    new = _fold_one(state, event)
+    if isinstance(event, MissionStarted) and new.rules.views and new.view_of is None:
+        return views.opened(new, event, _fold_one)
+    return new
 
 
 def fold(events: Iterable[Event], state: MissionState | None = None) -> MissionState:

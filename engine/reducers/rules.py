@@ -75,6 +75,9 @@ class FoldRules:
     #: an instance's box (``InstanceRecord.bounds``) spans its voxels less this fraction
     #: at each end of each axis (``mapping.assoc_trim``; :func:`association.robust_bounds`)
     assoc_trim: float = 0.02
+    #: every robot folds its own view of the mission besides the observer's state
+    #: (``team.sharing = none``: VLN-Game (Dual); ``engine/reducers/views.py``)
+    views: bool = False
 
 
 def _get(policy: dict[str, Any], section: str, key: str, default: Any) -> Any:
@@ -115,4 +118,5 @@ def rules_from_policy(policy: dict[str, Any], max_rounds: int = FoldRules.max_ro
         assoc_confirm_support=float(_get(policy, m, "assoc_confirm_support", 0.0)),
         # absent: the log predates trimmed boxes, which spanned every voxel
         assoc_trim=float(_get(policy, m, "assoc_trim", 0.0)),
+        views=_get(policy, "team", "sharing", "shared") == "none",
     )

@@ -393,11 +393,26 @@ class MissionState:
     round: int = 0
     #: the thresholds reducers fold with, from the logged policy config
     rules: FoldRules = FoldRules()
+    #: ``team.sharing = none``: each robot's own view of the mission, folded by these
+    #: same reducers from its own events only (``engine/reducers/views.py``); this state
+    #: is then the observer's, which no robot has. Empty when the robots share
+    views: tuple[MissionState, ...] = ()
+    #: in a view: the robot whose view it is
+    view_of: str | None = None
+    #: the robot whose decisions are being recorded (``RobotTurnBegan``; None: the team's)
+    turn: str | None = None
 
     @property
     def last_round(self) -> bool:
         """The tick's last policy round (``rules.max_rounds - 1``): no more model answers."""
         return self.round >= self.rules.max_rounds - 1
+
+    def view(self, robot_id: str) -> MissionState:
+        """Robot ``robot_id``'s own view of the mission (``views``)."""
+        for v in self.views:
+            if v.view_of == robot_id:
+                return v
+        raise KeyError(f"no view of robot '{robot_id}' (the robots share one state)")
 
     def robot(self, robot_id: str) -> RobotState:
         for r in self.robots:
