@@ -113,6 +113,10 @@ class LLMSpec(Frozen):
     max_retries: int = Field(3, ge=0, le=10)
     backoff_s: float = Field(0.5, ge=0.0, le=60.0)
     max_requests_per_minute: int = Field(0, ge=0)
+    #: for the offline stand-in server only (``tools/standin_llm.py``): a VLN-Game-style
+    #: request's evidence table rides in the body's ``metadata``, which no model reads, so
+    #: that the stand-in can answer a prompt that carries only images and the instruction
+    evidence_metadata: bool = False
 
 
 class ModelConfigError(ValueError):

@@ -1,11 +1,14 @@
 """Language-model tokens per episode, measured offline from the prompts the engine sends.
 
-    .venv/bin/python tools/tokens.py [--suite mixed] [--methods corelnav,co-navgpt] [--episodes 20]
+    .venv/bin/python tools/tokens.py [--suite mixed] [--methods corelnav,co-navgpt,vln-game-dual] [--episodes 20]
                                      [--seed 0] [--workers 2] [--embedder minilm] [--logs runs/tokens]
+                                     [--oracle-tasks] [--parser rules|llm]
 
-Each method runs the bench's episodes with its language-model paths switched on —
-``models.verifier = llm`` where the method verifies relations, ``models.planner = llm``
-for ``co-navgpt`` — against the local OpenAI-compatible server of
+Each method runs the bench's episodes (the instruction, parsed by the engine; or with
+``--oracle-tasks`` the structured tasks) with its language-model paths switched on —
+``models.verifier = llm`` where the method verifies relations (VLN-Game's candidate
+image for ``vln-game-dual``), ``models.planner = llm`` for ``co-navgpt``, and with
+``--parser llm`` the instruction parser — against the local OpenAI-compatible server of
 ``tools/standin_llm.py``: the requests travel over HTTP exactly as to a real provider,
 the answers come from the offline stand-ins (the geometric verifier, the planner
 stand-in), and every request's prompt and every answer are counted with Qwen's
@@ -43,17 +46,20 @@ KEY_ENV = "CORELNAV_STANDIN_KEY"  # the stand-in takes no key; an empty one is s
 def llm_models(models: Any, config: Any, url: str) -> Any:
     """The mission's models with every language-model path the policy uses pointed at ``url``."""
     update: dict[str, Any] = {"llm": models.llm.model_copy(update={"base_url": url, "model": "stand-in", "api_key_env": KEY_ENV,
-                                                                    "timeout_s": 60.0, "max_retries": 2, "backoff_s": 0.1})}
+                                                                    "timeout_s": 60.0, "max_retries": 2, "backoff_s": 0.1,
+                                                                    "evidence_metadata": True})}
     if config.verify.enabled:
         update["verifier"] = "llm"
     if config.exploration.strategy == "co_navgpt":
         update["planner"] = "llm"
+    # models.parser stays as the mission has it (the bench's --parser): rules are no model
     return models.model_copy(update=update)
 
 
-def run_one(suite: str, index: int, seed: int, method: str, embedder: str | None, url: str, logs: str | None) -> dict[str, Any]:
-    from adapters.sim.episodes import generate_episode
+def run_one(suite: str, index: int, seed: int, method: str, embedder: str | None, url: str, logs: str | None,
+            oracle_tasks: bool = False, parser: str = "rules") -> dict[str, Any]:
     from corelnav.backends import make_adapter
+    from corelnav.bench.runner import Job, mission_for
     from corelnav.providers import build_gateway, models_info
     from engine.events.log import read_log
     from engine.events.types import ModelResponded
@@ -61,9 +67,9 @@ def run_one(suite: str, index: int, seed: int, method: str, embedder: str | None
     from engine.runtime import run_mission
 
     t0 = time.perf_counter()
-    m = generate_episode(suite, index, seed)
-    if embedder is not None:
-        m = m.model_copy(update={"models": m.models.model_copy(update={"embedder": embedder})})
+    # the bench's mission: the instruction, parsed by the engine, unless oracle tasks
+    m = mission_for(Job(suite=suite, index=index, seed=seed, n_robots=None, method=method, embedder=embedder,
+                        oracle_tasks=oracle_tasks, parser=parser))
     policy = make_policy(method)
     m = prepare_mission(m, policy.config)
     m = m.model_copy(update={"models": llm_models(m.models, policy.config, url)})
@@ -129,12 +135,15 @@ def markdown(summary: list[dict[str, Any]]) -> str:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--suite", default="mixed")
-    ap.add_argument("--methods", default="corelnav,co-navgpt")
+    ap.add_argument("--methods", default="corelnav,co-navgpt,vln-game-dual")
     ap.add_argument("--episodes", type=int, default=20)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--embedder", default=None, help="default: the mission's (minilm)")
     ap.add_argument("--logs", default="runs/tokens", help="keep every episode's log here ('' for none)")
+    ap.add_argument("--oracle-tasks", action="store_true", help="hand the engine the structured tasks (as corelnav bench --oracle-tasks)")
+    ap.add_argument("--parser", choices=("rules", "llm"), default="rules",
+                    help="the instruction's parser; llm: through the stand-in server too, its tokens counted")
     args = ap.parse_args(argv)
     from standin_llm import TOKENIZER, StandInAnswers, StandInServer
 
@@ -145,7 +154,8 @@ def main(argv: list[str] | None = None) -> int:
         embed = MiniLMEmbedder().embed
     server = StandInServer(StandInAnswers(embed))
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
-    jobs = [(args.suite, i, args.seed, m, args.embedder, server.url, args.logs or None) for m in methods for i in range(args.episodes)]
+    jobs = [(args.suite, i, args.seed, m, args.embedder, server.url, args.logs or None, args.oracle_tasks, args.parser)
+            for m in methods for i in range(args.episodes)]
     t0 = time.perf_counter()
     try:
         if args.workers <= 1:

@@ -190,8 +190,10 @@ class ChatClient:
             return int(e.code), data, dict(e.headers.items()) if e.headers else {}
 
     # -------------------------------------------------------------- entry point
-    def complete(self, messages: list[dict[str, Any]], json_mode: bool = True) -> ChatResult:
+    def complete(self, messages: list[dict[str, Any]], json_mode: bool = True, metadata: dict[str, str] | None = None) -> ChatResult:
         body: dict[str, Any] = {"model": self.spec.model, "messages": messages, "temperature": 0}
+        if metadata and self.spec.evidence_metadata:
+            body["metadata"] = metadata
         if json_mode:
             body["response_format"] = {"type": "json_object"}
         last = "no attempt made"
@@ -352,6 +354,43 @@ def verify_messages(payload: Mapping[str, Any]) -> list[dict[str, Any]]:
     return [{"role": "system", "content": VERIFY_SYSTEM}, {"role": "user", "content": content}]
 
 
+VLN_SYSTEM = (
+    "You check a navigating robot's candidate object against a description (VLN-Game). You get "
+    "the instruction and the candidate's image: a top-down view of the robot's map with the "
+    "candidate's points in red and its id at the top left, and the first-person RGB frame the "
+    "candidate was first seen in. Decide whether the candidate is the object the instruction "
+    'describes. Reply with JSON only: {"answer": "correct"|"incorrect"}'
+)
+
+
+def vln_messages(payload: Mapping[str, Any]) -> list[dict[str, Any]]:
+    """VLN-Game's candidate-identification request: the instruction and the candidate image
+    (top view with the candidate marked, first-person RGB), no instance table."""
+    task = TaskSpec.model_validate(payload["task"])
+    text = f"Instruction: {task.text}\nCandidate: object {int(payload['target_id'])}"
+    content: list[dict[str, Any]] = [{"type": "text", "text": text}]
+    for key in ("top_view_png_b64", "rgb_png_b64"):
+        img = payload.get(key)
+        if isinstance(img, str) and img:
+            content.append({"type": "image_url", "image_url": {"url": "data:image/png;base64," + img}})
+    return [{"role": "system", "content": VLN_SYSTEM}, {"role": "user", "content": content}]
+
+
+def validate_vln_answer(obj: Mapping[str, Any], target_id: int) -> dict[str, Any]:
+    """``{"answer": "correct"|"incorrect"}`` as a verdict on the candidate (YES / NO)."""
+    raw = obj.get("answer", obj.get("correctness"))
+    word = str(raw).strip().lower() if raw is not None else ""
+    if word not in ("correct", "incorrect"):
+        raise SchemaError(f"answer must be 'correct' or 'incorrect', got {raw!r}")
+    return {"answer": "YES" if word == "correct" else "NO", "target_id": int(target_id), "clauses": []}
+
+
+def evidence_metadata(payload: Mapping[str, Any]) -> dict[str, str]:
+    """The evidence a stand-in needs to answer a VLN-Game prompt (``LLMSpec.evidence_metadata``)."""
+    keep = {k: payload[k] for k in ("task", "target_id", "instances", "resolution_m") if k in payload}
+    return {"corelnav_evidence": json.dumps(keep, separators=(",", ":"))}
+
+
 class _ChatProvider:
     """A provider over :class:`ChatClient`: whatever it returns for the log is scrubbed."""
 
@@ -386,12 +425,16 @@ class _ChatProvider:
         """The answer payload from the reply's JSON object, or a schema error."""
         raise NotImplementedError
 
+    def _metadata(self, payload: dict[str, Any]) -> dict[str, str] | None:
+        """What the request's body carries besides the chat (``LLMSpec.evidence_metadata``)."""
+        return None
+
     def _answer(self, payload: dict[str, Any]) -> ProviderAnswer:
         try:
             messages = self._messages(payload)
         except (KeyError, TypeError, ValueError) as e:
             return ProviderAnswer(ok=False, error=f"bad {self.kind} payload: {type(e).__name__}: {e}")
-        res = self.client.complete(messages)
+        res = self.client.complete(messages, metadata=self._metadata(payload))
         if not res.ok:
             return ProviderAnswer(ok=False, error=res.error, transport_failure=res.transport_failure, usage=res.usage)
         try:
@@ -407,10 +450,15 @@ class LLMVerifier(_ChatProvider):
     kind = "verify_relation"
 
     def _messages(self, payload: dict[str, Any]) -> list[dict[str, Any]]:
-        return verify_messages(payload)
+        return vln_messages(payload) if payload.get("style") == "vln_game" else verify_messages(payload)
 
     def _validate(self, obj: dict[str, Any], payload: dict[str, Any]) -> dict[str, Any]:
+        if payload.get("style") == "vln_game":
+            return validate_vln_answer(obj, int(payload["target_id"]))
         return validate_verdict(obj)
+
+    def _metadata(self, payload: dict[str, Any]) -> dict[str, str] | None:
+        return evidence_metadata(payload) if payload.get("style") == "vln_game" else None
 
 
 PARSE_SYSTEM = (

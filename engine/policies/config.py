@@ -160,6 +160,11 @@ class VerifyConfig(Section):
         "boxes do); centres alone make every box a voxel short and passed under(bed, lamp) for a lamp on a nightstand "
         "beside the bed. Logs recorded before it replay with false",
     )
+    style: Literal["structured", "vln_game"] = Field(
+        "structured",
+        description="structured: the instance table and clauses, the deterministic gate (CoRelNav); vln_game: VLN-Game's "
+        "candidate image (top view, candidate marked, and its first RGB frame) judged correct or incorrect, no gate",
+    )
     node_points: Literal["at_node", "live"] = Field(
         "at_node",
         description="single-node evidence E_n(h): each instance's points as they were when node n was made (the paper's "

@@ -236,12 +236,13 @@ def _render_frame(ev: Evidence) -> tuple[float, float, float, float]:
     return (float((lo[0] + hi[0]) / 2), float((lo[1] + hi[1]) / 2), math.pi / 2.0, float(max(hi - lo)))
 
 
-def render_evidence(state: MissionState, ev: Evidence, px: int = IMAGE_PX) -> np.ndarray:
+def render_evidence(state: MissionState, ev: Evidence, px: int = IMAGE_PX, labelled: bool = True) -> np.ndarray:
     """``Render(M_geo|R_h, {P_agg_j})``: (px, px, 3) uint8 RGB, up = ROI axis ``u``.
 
     Outside ``R_h`` black; unknown grey; free light; occupied dark; each instance's clipped
     points in a palette colour (target red, larger) with an ``id:category`` label; nodes
     blue dots. Pure OpenCV drawing: identical inputs give identical pixels.
+    ``labelled=False`` (VLN-Game's top view): no labels, only the target's id, top left.
     """
     import cv2
 
@@ -284,6 +285,9 @@ def render_evidence(state: MissionState, ev: Evidence, px: int = IMAGE_PX) -> np
     for n in ev.nodes:
         node = state.topology.node(n)
         cv2.circle(img, to_px(node.pose.x, node.pose.y), 4, COLOR_NODE, -1)
+    if not labelled:
+        cv2.putText(img, str(ev.target_id), (4, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.45, COLOR_TARGET, 1, cv2.LINE_8)
+        return img
     for row in order:
         col, r_ = to_px(float(row["centroid"][0]), float(row["centroid"][1]))
         text = f"{row['id']}:{row['category']}"

@@ -39,6 +39,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "team.sharing": "none",
         "exploration.strategy": "vln_game",
         "verify.cross_node": False,
+        "verify.style": "vln_game",
         "tasks.protocol": "sequential",
     },
 }

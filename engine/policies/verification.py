@@ -67,7 +67,7 @@ KIND: RequestKind = "verify_relation"
 
 
 def request_payload(
-    state: MissionState, ev: Evidence, send_image: bool, image_px: int, send_resolution: bool = True
+    state: MissionState, ev: Evidence, send_image: bool, image_px: int, send_resolution: bool = True, style: str = "structured"
 ) -> dict[str, Any]:
     """The ``verify_relation`` request: task, target, instance table, ROI, image, flag.
 
@@ -86,6 +86,16 @@ def request_payload(
         payload["resolution_m"] = ev.resolution_m
     if send_image:
         payload["image_png_b64"] = png_b64(render_evidence(state, ev, image_px))
+    if style == "vln_game":
+        # VLN-Game's candidate image: the top view with the candidate marked, and the first
+        # RGB frame it was detected in. A language model gets only these and the
+        # instruction (adapters.models.llm.vln_messages); the rows stay for the offline
+        # verifier, which judges the same single view geometrically
+        payload["style"] = "vln_game"
+        payload["top_view_png_b64"] = png_b64(render_evidence(state, ev, image_px, labelled=False))
+        rgb = state.first_rgb_of(ev.target_id)
+        if rgb is not None:
+            payload["rgb_png_b64"] = png_b64(rgb)
     return payload
 
 
@@ -146,6 +156,23 @@ def gate(task: TaskSpec, target_id: int, answer: Mapping[str, Any], ev: Evidence
     return y, True, "all clauses valid", clauses
 
 
+def vln_game_gate(target_id: int, answer: Mapping[str, Any], ev: Evidence) -> tuple[str, bool, str, tuple[dict[str, Any], ...]]:
+    """VLN-Game's acceptance: the verifier said the candidate is the one described.
+
+    VLN-Game has no deterministic gate: no clause is bound to support ids, so a YES is
+    taken as it is, provided it names the candidate that is still in the evidence.
+    """
+    y = answer.get("answer")
+    if y not in ANSWERS:
+        return "UNCERTAIN", False, f"malformed answer {y!r}", ()
+    y = str(y)
+    if y != "YES":
+        return y, False, f"answer {y}", ()
+    if answer.get("target_id") != target_id or target_id not in ev.categories():
+        return y, False, f"target {answer.get('target_id')!r} is not the candidate {target_id} in the evidence", ()
+    return y, True, "the verifier judged the candidate correct (VLN-Game: no gate)", ()
+
+
 # ----------------------------------------------------------------------------- judging
 
 
@@ -186,7 +213,10 @@ def judge(state: MissionState, h: Hypothesis, cfg: PolicyConfig) -> Verification
     if plan is None or h.target_id not in state.instances:
         return VerificationJudged(answer="UNCERTAIN", gate=False, gate_reason="no evidence to validate against", **common)
     ev = evidence_for(state, plan, cfg)
-    y, ok, reason, clauses = gate(state.task(h.task).spec, h.target_id, resp.payload or {}, ev)
+    if cfg.verify.style == "vln_game":
+        y, ok, reason, clauses = vln_game_gate(h.target_id, resp.payload or {}, ev)
+    else:
+        y, ok, reason, clauses = gate(state.task(h.task).spec, h.target_id, resp.payload or {}, ev)
     return VerificationJudged(answer=y, gate=ok, gate_reason=reason, clauses=clauses, **common)
 
 
@@ -291,7 +321,7 @@ def verification_step(
     budget = cfg.verify.max_requests_per_tick - _requests_this_tick(s)
     for plan in schedule(s, cfg.verify, priority)[: max(budget, 0)]:
         ev = evidence_for(s, plan, cfg)
-        payload = request_payload(s, ev, cfg.verify.send_image, cfg.verify.image_px, cfg.verify.send_resolution)
+        payload = request_payload(s, ev, cfg.verify.send_image, cfg.verify.image_px, cfg.verify.send_resolution, cfg.verify.style)
         refs = {"task": plan.task, "target_id": plan.target_id, "nodes": list(plan.nodes), "aggregated": plan.aggregated}
         emit(model_request(s, KIND, payload, refs=refs))  # folded: the next one gets a fresh id
     return out

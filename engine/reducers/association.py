@@ -605,7 +605,12 @@ def rename(state: MissionState, renamed: dict[int, int]) -> MissionState:
         )
     tasks = tuple(replace(t, instance=r(t.instance)) if t.instance is not None else t for t in state.tasks)
     topo = replace(state.topology, nodes=tuple(nodes))
-    return replace(state, tracks=tracks, topology=topo, hypotheses=tuple(hyps.values()), tasks=tasks)
+    first: dict[int, tuple[int, np.ndarray]] = {}
+    for iid, seen in sorted(state.first_rgb.items()):
+        k = r(iid)
+        if k not in first or seen[0] < first[k][0]:
+            first[k] = seen
+    return replace(state, tracks=tracks, topology=topo, hypotheses=tuple(hyps.values()), tasks=tasks, first_rgb=first)
 
 
 def supported(rec: InstanceRecord, rules: FoldRules) -> bool:
@@ -652,6 +657,17 @@ def fold_view(
     a = associate(pool, state.tracks, state.next_instance, depth_mm, mask, detections, camera, pose, robot, tick, state.rules)
     instances, tentative = _split(a.instances, set(state.instances), state.rules, tick)
     return replace(state, instances=instances, tentative=tentative, tracks=a.tracks, next_instance=a.next_instance), a.joined
+
+
+def with_first_rgb(state: MissionState, joined: dict[int, int], tick: int, rgb: np.ndarray | None) -> MissionState:
+    """Keep ``rgb`` as the first frame of every instance of ``joined`` that has none yet
+    (``rules.keep_rgb`` only: VLN-Game's candidate image)."""
+    if not state.rules.keep_rgb or rgb is None:
+        return state
+    new = sorted({iid for iid in joined.values() if iid not in state.first_rgb})
+    if not new:
+        return state
+    return replace(state, first_rgb={**state.first_rgb, **{iid: (tick, rgb) for iid in new}})
 
 
 def merge_due(state: MissionState, tick: int) -> bool:

@@ -15,7 +15,7 @@ from engine.events.types import (
     PlannerAnswerApplied,
     RobotStatusChanged,
 )
-from engine.reducers.association import fold_view, merge_due, merge_now
+from engine.reducers.association import fold_view, merge_due, merge_now, with_first_rgb
 from engine.reducers.occupancy import fold_frames
 from engine.reducers.state import MissionState
 
@@ -42,8 +42,9 @@ def on_frame(state: MissionState, e: FrameObserved) -> MissionState:
     occ = state.occupancy
     if occ is not None:
         occ = fold_frames(occ, [(e.depth, e.camera, e.pose)], robot.index, rules)
-    s, _joined = fold_view(replace(state.with_robot(robot), occupancy=occ), e.depth, e.mask, e.detections, e.camera, e.pose,
-                           e.robot, e.tick)
+    s, joined = fold_view(replace(state.with_robot(robot), occupancy=occ), e.depth, e.mask, e.detections, e.camera, e.pose,
+                          e.robot, e.tick)
+    s = with_first_rgb(s, joined, e.tick, e.rgb)
     return merge_now(s, e.tick) if merge_due(s, e.tick) else s
 
 

@@ -78,6 +78,9 @@ class FoldRules:
     #: every robot folds its own view of the mission besides the observer's state
     #: (``team.sharing = none``: VLN-Game (Dual); ``engine/reducers/views.py``)
     views: bool = False
+    #: keep the first RGB frame each instance was detected in (``verify.style =
+    #: vln_game``: VLN-Game shows the verifier that frame beside the top view)
+    keep_rgb: bool = False
 
 
 def _get(policy: dict[str, Any], section: str, key: str, default: Any) -> Any:
@@ -119,4 +122,5 @@ def rules_from_policy(policy: dict[str, Any], max_rounds: int = FoldRules.max_ro
         # absent: the log predates trimmed boxes, which spanned every voxel
         assoc_trim=float(_get(policy, m, "assoc_trim", 0.0)),
         views=_get(policy, "team", "sharing", "shared") == "none",
+        keep_rgb=_get(policy, "verify", "style", "structured") == "vln_game",
     )

@@ -393,6 +393,10 @@ class MissionState:
     round: int = 0
     #: the thresholds reducers fold with, from the logged policy config
     rules: FoldRules = FoldRules()
+    #: instance id -> (tick, RGB frame): the first frame the instance was detected in,
+    #: kept only under ``rules.keep_rgb`` (VLN-Game's candidate image; merges keep the
+    #: earlier frame). The arrays are the frames' own, read-only
+    first_rgb: dict[int, tuple[int, np.ndarray]] = field(default_factory=dict)
     #: ``team.sharing = none``: each robot's own view of the mission, folded by these
     #: same reducers from its own events only (``engine/reducers/views.py``); this state
     #: is then the observer's, which no robot has. Empty when the robots share
@@ -406,6 +410,13 @@ class MissionState:
     def last_round(self) -> bool:
         """The tick's last policy round (``rules.max_rounds - 1``): no more model answers."""
         return self.round >= self.rules.max_rounds - 1
+
+    def first_rgb_of(self, instance: int) -> np.ndarray | None:
+        """The first RGB frame ``instance`` (or an instance merged into it) was detected in."""
+        inst = self.instances.get(instance)
+        ids = (instance, *(inst.merged if inst is not None else ()))
+        seen = [self.first_rgb[i] for i in ids if i in self.first_rgb]
+        return min(seen, key=lambda tv: tv[0])[1] if seen else None
 
     def view(self, robot_id: str) -> MissionState:
         """Robot ``robot_id``'s own view of the mission (``views``)."""

@@ -13,7 +13,7 @@ from dataclasses import replace
 import numpy as np
 
 from engine.events.types import PanoramaCaptured
-from engine.reducers.association import fold_view, merge_now
+from engine.reducers.association import fold_view, merge_now, with_first_rgb
 from engine.reducers.occupancy import fold_frames
 from engine.reducers.state import MissionState, Topology, TopoNode, frozen_array
 
@@ -39,6 +39,7 @@ def on_panorama(state: MissionState, e: PanoramaCaptured) -> MissionState:
         view_pose = e.pose.model_copy(update={"yaw": view.yaw})
         frames.append((view.depth, e.camera, view_pose))
         s, joined = fold_view(s, view.depth, view.mask, view.detections, e.camera, view_pose, e.robot, e.tick)
+        s = with_first_rgb(s, joined, e.tick, view.rgb)
         labels = {d.id: d.category for d in view.detections}
         ids, counts = np.unique(view.mask[view.mask != 0], return_counts=True)
         min_px = rules.node_min_view_fraction * view.mask.size

@@ -112,3 +112,39 @@ def test_the_tool_counts_the_tokens_of_a_whole_episode(capsys: pytest.CaptureFix
     served = figures["served"]["assign_frontiers"]
     assert served[0] == m["requests_per_episode"]["assign_frontiers"] and served[1] == m["prompt_tokens_per_episode"]
     assert out[0].startswith("| Method |")
+
+
+def _png(w: int, h: int) -> str:
+    import base64
+
+    import cv2
+    import numpy as np
+
+    return base64.b64encode(cv2.imencode(".png", np.zeros((h, w, 3), np.uint8))[1].tobytes()).decode()
+
+
+def test_an_image_counts_as_qwen_vl_encodes_it() -> None:
+    from standin_llm import image_tokens
+
+    url = "data:image/png;base64,"
+    assert image_tokens(url + _png(256, 256)) == 9 * 9 + 2  # the evidence top view
+    assert image_tokens(url + _png(160, 120)) == 6 * 4 + 2  # a simulator frame
+    assert image_tokens(url + _png(10, 10)) == 1 + 2
+
+
+def test_a_vln_game_prompt_is_answered_from_its_evidence_metadata_and_its_images_counted(server: StandInServer) -> None:
+    from adapters.models.llm import evidence_metadata, vln_messages
+
+    payload = {**VERIFY, "style": "vln_game", "top_view_png_b64": _png(256, 256), "rgb_png_b64": _png(160, 120)}
+    messages = vln_messages(payload)
+    status, reply = _post(server.url, {"model": "m", "messages": messages, "metadata": evidence_metadata(payload)})
+    assert status == 200
+    assert json.loads(reply["choices"][0]["message"]["content"]) == {"answer": "correct"}  # the lamp is on cabinet 3
+    tok = server.answers.tokenizer
+    chat = f"<|im_start|>system\n{messages[0]['content']}<|im_end|>\n<|im_start|>user\n{messages[1]['content'][0]['text']}<|im_end|>\n"
+    assert reply["usage"]["prompt_tokens"] == len(tok.encode(chat + "<|im_start|>assistant\n")) + 83 + 26
+    wrong = {**payload, "target_id": 4, "instances": [{**r, "target": r["id"] == 4} for r in VERIFY["instances"]]}
+    _, reply = _post(server.url, {"model": "m", "messages": vln_messages(wrong), "metadata": evidence_metadata(wrong)})
+    assert json.loads(reply["choices"][0]["message"]["content"]) == {"answer": "incorrect"}
+    status, reply = _post(server.url, {"model": "m", "messages": messages})  # no metadata: cannot answer
+    assert status == 400 and "metadata" in reply["error"]["message"]
