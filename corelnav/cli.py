@@ -420,15 +420,21 @@ def _print_planner(planner: dict[str, Any] | None) -> None:
 
 
 def _stories(state: Any, timelines: dict[str, list[dict[str, Any]]]) -> dict[str, Any]:
-    """Provenance of every instance a timeline names (merged-away ids: their survivor's)."""
+    """Provenance of every instance a timeline names (merged-away ids: their survivor's).
+
+    Robots that shared nothing (``state.views``) each named instances of their own view:
+    a story is then keyed ``<id>@<robot>``, one per view that holds the id.
+    """
     from engine.diff import instance_story
 
     out: dict[str, Any] = {}
     wanted = sorted({int(st["instance"]) for steps in timelines.values() for st in steps if st.get("instance") is not None})
+    places = [(f"@{v.view_of}", v) for v in state.views] or [("", state)]
     for iid in wanted:
-        inst = state.instances.get(iid) or next((i for i in state.instances.values() if iid in i.merged), None)
-        if inst is not None:
-            out[str(iid)] = instance_story(inst)
+        for suffix, s in places:
+            inst = s.instances.get(iid) or next((i for i in s.instances.values() if iid in i.merged), None)
+            if inst is not None:
+                out[f"{iid}{suffix}"] = instance_story(inst)
     return out
 
 
@@ -437,9 +443,11 @@ def _print_instances(stories: dict[str, Any]) -> None:
     if not stories:
         return
     click.echo("  instances named above (what the association made of the detections):")
-    for key in sorted(stories, key=int):
+    for key in sorted(stories, key=lambda k: (int(k.split("@")[0]), k)):
         s = stories[key]
-        alias = f" (now #{s['id']})" if str(s["id"]) != key else ""
+        iid, _, view = key.partition("@")
+        alias = f" (now #{s['id']})" if str(s["id"]) != iid else ""
+        alias += f" in {view}'s own view" if view else ""
         votes = ", ".join(f"{c} {w:.1f}" for c, w in sorted(s["votes"].items(), key=lambda kv: -kv[1]))
         click.echo(f"    #{key}{alias} {s['category']} (votes: {votes})")
         tracks = "; ".join(f"{t['robot']} id {t['local_id']} (ticks {t['first_tick']}-{t['last_tick']})" for t in s["sources"])
@@ -793,13 +801,19 @@ def _method_list(text: str) -> list[str]:
               help="Policy setting applied to every method (repeatable); noise.KEY=VALUE sets one knob of the detector model.")
 @click.option("--noise", "noise", type=click.Choice(["oracle", "realistic", "harsh"]), default=None,
               help="Detector model of every episode (adapters/perception.py): perfect masks, or realistic or harsh detections.")
+@click.option("--oracle-tasks", is_flag=True, default=False,
+              help="Hand the engine each episode's structured tasks; by default it gets the instruction and parses it.")
+@click.option("--parser", type=click.Choice(["rules", "llm"]), default=None,
+              help="Parser of the instruction (models.parser; default the rule parser; llm: the mission's endpoint).")
 @protocol_option
 def bench(suite: str, methods: str, n: int, seed: int, workers: int | None, executor: str, scheduler: str | None, db: str | None,
           json_path: str | None, md_path: str | None, logs_dir: str, robots: str | None, ticks: int | None, embedder: str | None,
-          sets: tuple[str, ...], noise: str | None, protocol: str | None) -> None:
+          sets: tuple[str, ...], noise: str | None, oracle_tasks: bool, parser: str | None, protocol: str | None) -> None:
     """Run every method on the same episodes and print the paper's tables.
 
-    An episode already stored under the same key (episode, method config, tick budget,
+    The engine gets each episode's instruction and parses it (the tables' Parsed column:
+    episodes whose parsed tasks equal the ground truth); --oracle-tasks hands it the
+    structured tasks instead. An episode already stored under the same key (episode, method config, tick budget,
     code version) is resumed, not rerun. Exit 1 when none of the episodes ran.
     """
     import os
@@ -812,6 +826,8 @@ def bench(suite: str, methods: str, n: int, seed: int, workers: int | None, exec
         require("bench", "distributed", why="--executor dask")
     if embedder != "hash":
         require("sim", why="MiniLM embeddings; --embedder hash needs none")
+    if oracle_tasks and parser is not None:
+        raise UserError("--parser: with --oracle-tasks nothing is parsed; drop one of them")
     from corelnav.bench.session import run_bench
     from corelnav.bench.store import mask_command
     from engine.policies.presets import make_policy
@@ -838,7 +854,7 @@ def bench(suite: str, methods: str, n: int, seed: int, workers: int | None, exec
         suite=suite, methods=names, episodes=n, seed=seed, workers=workers or (os.cpu_count() or 1), executor=executor,
         scheduler=scheduler, db=db, logs_dir=logs_dir, sizes=sizes, ticks=ticks, embedder=embedder, overrides=overrides,
         json_path=json_path, md_path=md_path, command=mask_command(sys.argv),  # argument by argument, URL passwords masked
-        perception=perception,
+        perception=perception, oracle_tasks=oracle_tasks, parser=parser,
     )
     click.echo(result.markdown)
     if result.episodes and result.ok == 0:

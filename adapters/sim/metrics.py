@@ -640,9 +640,13 @@ def score(
                 "reason": reason,
             }
     tasks: dict[str, dict[str, Any]] = {}
-    for spec in mission.tasks:
-        t = gt_tasks.get(spec.id, {})
-        c = closed.get(spec.id)
+    # the ground truth's subtasks (an engine that parsed the instruction may have made
+    # others, or none); a mission without ground truth is scored by its own tasks
+    specs = {s.id: s for s in mission.tasks}
+    for tid in list(gt_tasks) or list(specs):
+        t = gt_tasks.get(tid, {})
+        spec = specs.get(tid)
+        c = closed.get(tid)
         if c is None:
             c = {
                 "success": False,
@@ -652,12 +656,12 @@ def score(
                 "object": None,
                 "match": None,
                 "reason": _never_reason(
-                    world, t, verified.get(spec.id), assigned.get(spec.id), state, by_id
+                    world, t, verified.get(tid), assigned.get(tid), state, by_id
                 ),
             }
-        tasks[spec.id] = {
+        tasks[tid] = {
             **c,
-            "relational": bool(t.get("relational", spec.relational)),
+            "relational": bool(t.get("relational", spec.relational if spec is not None else False)),
             "support_kind": t.get("support_kind", "none"),
         }
     success = bool(tasks) and all(v["success"] for v in tasks.values())

@@ -81,17 +81,56 @@ class Job:
     embedder: str | None = None
     #: the mission's detector model (``adapters/perception.py``): a profile and knobs
     perception: dict[str, Any] = field(default_factory=dict)
+    #: hand the engine the episode's structured tasks (``--oracle-tasks``) instead of
+    #: its instruction, which the engine then parses (``models.parser``)
+    oracle_tasks: bool = False
+    #: the parser of the instruction (``models.parser``: rules, llm; None: the mission's)
+    parser: str | None = None
 
 
-def mission_for(job: Job) -> Any:
+def episode_for(job: Job) -> Any:
+    """The generated episode as the job runs it, its structured tasks still in it."""
     from adapters.sim.episodes import generate_episode
 
     m = generate_episode(job.suite, job.index, job.seed, n_robots=job.n_robots)
     if job.embedder is not None:
         m = m.model_copy(update={"models": m.models.model_copy(update={"embedder": job.embedder})})
+    if job.parser is not None:
+        m = m.model_copy(update={"models": m.models.model_copy(update={"parser": job.parser})})
     if job.perception:
         m = m.model_copy(update={"perception": dict(job.perception)})
     return m
+
+
+def mission_for(job: Job) -> Any:
+    """The mission the engine gets: the episode's instruction only (the engine parses it),
+    or with ``oracle_tasks`` its structured tasks as well. Scoring reads the ground truth,
+    which keeps the tasks either way."""
+    m = episode_for(job)
+    return m if job.oracle_tasks else m.model_copy(update={"tasks": ()})
+
+
+def _signature(task: Any) -> tuple[str, tuple[tuple[str, tuple[str, ...]], ...]]:
+    return (task.target, tuple(sorted((c.predicate, tuple(c.supports)) for c in task.clauses)))
+
+
+def parse_quality(truth: Sequence[Any], state: Any, oracle: bool) -> dict[str, Any]:
+    """Did the engine's parse of the instruction give the episode's tasks?
+
+    ``ok``: the first successful ``parse_instruction`` answer has the ground truth's tasks,
+    in order, each with the same target and the same clauses (predicate and supports;
+    ids and wording aside). ``None`` with oracle tasks (nothing was parsed).
+    """
+    if oracle:
+        return {"oracle": True, "ok": None}
+    from engine.events.types import TaskSpec
+
+    for answer in state.models.answers_of("parse_instruction"):
+        if answer.ok:
+            parsed = [TaskSpec.model_validate(t) for t in answer.payload.get("tasks", ())]
+            ok = [_signature(t) for t in parsed] == [_signature(t) for t in truth]
+            return {"oracle": False, "ok": ok, "tasks": len(parsed)}
+    return {"oracle": False, "ok": False, "tasks": 0}
 
 
 def mission_hash(mission: Any) -> str:
@@ -122,6 +161,7 @@ def run_job(job: Job) -> dict[str, Any]:
         from engine.policies.presets import make_policy, prepare_mission
         from engine.runtime import run_mission
 
+        episode = episode_for(job)
         mission = mission_for(job)
         base.update(mission_name=mission.name, mission_hash=mission_hash(mission), n_robots=len(mission.robots),
                     budget_ticks=budget_of(job.ticks, mission))
@@ -131,6 +171,7 @@ def run_job(job: Job) -> dict[str, Any]:
         res = run_mission(run, make_adapter(run), policy, build_gateway(run.models), out=out, ticks=job.ticks, models_info=models_info(run.models))
         base.update(status="ok", digest=res.digest, log_path=out, ticks=res.ticks, score=res.outcome.get("score") or {}, reason=res.reason)
         base.update(quality_of(base["score"]))
+        base["parse"] = parse_quality(episode.tasks, res.state, job.oracle_tasks)
     except Exception as e:
         base.setdefault("mission_name", f"{job.suite}-{job.index:04d}")
         base.setdefault("mission_hash", "")

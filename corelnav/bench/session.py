@@ -54,14 +54,14 @@ class BenchResult:
 
 def plan_jobs(suite: str, methods: list[str], episodes: int, seed: int, sizes: list[int | None], logs_dir: str | None,
               ticks: int | None, embedder: str | None, overrides: dict[str, str],
-              perception: dict[str, Any] | None = None) -> list[Job]:
+              perception: dict[str, Any] | None = None, oracle_tasks: bool = False, parser: str | None = None) -> list[Job]:
     jobs = []
     for n_robots in sizes:
         for i in range(episodes):
             for m in methods:
                 logs = str(Path(logs_dir) / f"r{n_robots}") if (logs_dir and n_robots is not None) else logs_dir
                 jobs.append(Job(suite=suite, index=i, seed=seed, n_robots=n_robots, method=m, overrides=dict(overrides), logs_dir=logs, ticks=ticks, embedder=embedder,
-                                perception=dict(perception or {})))
+                                perception=dict(perception or {}), oracle_tasks=oracle_tasks, parser=parser))
     return jobs
 
 
@@ -85,7 +85,7 @@ def _first_line(text: Any) -> str:
 def run_bench(suite: str, methods: list[str], episodes: int, seed: int, workers: int, executor: str, scheduler: str | None,
               db: str | None, logs_dir: str | None, sizes: list[int | None], ticks: int | None, embedder: str | None,
               overrides: dict[str, str], json_path: str | None, md_path: str | None, command: str = "",
-              perception: dict[str, Any] | None = None) -> BenchResult:
+              perception: dict[str, Any] | None = None, oracle_tasks: bool = False, parser: str | None = None) -> BenchResult:
     if not methods:
         raise ValueError("a bench needs at least one method")
     store.parse_url(db)  # a malformed --db fails before a scheduler is contacted
@@ -93,7 +93,7 @@ def run_bench(suite: str, methods: list[str], episodes: int, seed: int, workers:
     try:
         engine = store.open_store(db)
         return _run(engine, client, suite, methods, episodes, seed, workers, executor, scheduler, sizes, logs_dir, ticks, embedder,
-                    overrides, json_path, md_path, command, perception)
+                    overrides, json_path, md_path, command, perception, oracle_tasks, parser)
     finally:
         if client is not None:
             client.close()  # run_dask closes it too; closing twice is harmless
@@ -102,7 +102,7 @@ def run_bench(suite: str, methods: list[str], episodes: int, seed: int, workers:
 def _run(engine: Any, client: Any, suite: str, methods: list[str], episodes: int, seed: int, workers: int, executor: str,
          scheduler: str | None, sizes: list[int | None], logs_dir: str | None, ticks: int | None, embedder: str | None,
          overrides: dict[str, str], json_path: str | None, md_path: str | None, command: str,
-         perception: dict[str, Any] | None = None) -> BenchResult:
+         perception: dict[str, Any] | None = None, oracle_tasks: bool = False, parser: str | None = None) -> BenchResult:
     from engine.policies.config import apply_overrides
 
     method_ids: dict[str, int] = {}
@@ -110,7 +110,7 @@ def _run(engine: Any, client: Any, suite: str, methods: list[str], episodes: int
         cfg = apply_overrides(preset_config(m), overrides)
         method_ids[m] = store.method_id(engine, m, cfg.model_dump(mode="json"))
     version = code_version()
-    jobs = plan_jobs(suite, methods, episodes, seed, sizes, logs_dir, ticks, embedder, overrides, perception)
+    jobs = plan_jobs(suite, methods, episodes, seed, sizes, logs_dir, ticks, embedder, overrides, perception, oracle_tasks, parser)
     done = store.done_keys(engine, suite)
     missions: dict[tuple[int, int | None], tuple[str, int, int]] = {}
     planned: dict[tuple[int, int | None, str], store.EpisodeKey] = {}

@@ -360,7 +360,7 @@ def store_episode(engine: Engine, run_id: int, mid: int, result: dict[str, Any])
             tokens=int(score.get("tokens", 0)),
             region=score.get("region"),
             wall_s=float(result.get("wall_s", 0.0)),
-            quality={"verification": result.get("verification"), "association": result.get("association")},
+            quality={"verification": result.get("verification"), "association": result.get("association"), "parse": result.get("parse")},
         )
         for tid, t in sorted((score.get("tasks") or {}).items()):
             ep.subtasks.append(
@@ -412,6 +412,7 @@ def load_episodes(engine: Engine, suite: str | None = None) -> list[dict[str, An
                     "wall_s": ep.wall_s,
                     "verification": (ep.quality or {}).get("verification"),
                     "association": (ep.quality or {}).get("association"),
+                    "parse": (ep.quality or {}).get("parse"),
                     "subtasks": [
                         {"task": st.task, "relational": st.relational, "support_kind": st.support_kind, "success": st.success, "closed_by": st.closed_by, "tick": st.tick}
                         for st in ep.subtasks

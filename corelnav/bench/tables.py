@@ -71,12 +71,22 @@ def tokens(ep: Episode) -> tuple[float, float]:
     return (float(ep["tokens"]), 1.0)
 
 
+def parse_accuracy(ep: Episode) -> tuple[float, float]:
+    """Episodes whose parsed tasks equal the ground truth / episodes whose instruction was
+    parsed (``runner.parse_quality``); oracle-task episodes count in neither."""
+    p = ep.get("parse")
+    if not isinstance(p, dict) or p.get("oracle", True):
+        return (0.0, 0.0)
+    return (float(bool(p.get("ok"))), 1.0)
+
+
 METRICS: dict[str, Metric] = {
     "object_sr": object_sr,
     "relational_sr": relational_sr,
     "sr": overall_sr,
     "spl": spl,
     "tokens": tokens,
+    "parse": parse_accuracy,
 }
 
 
@@ -338,13 +348,13 @@ def to_markdown(tables: dict[str, Any]) -> str:
     ref = tables["reference"]
     lines = [f"Differences are against `{ref}`: (Δ [95% paired bootstrap CI]).", ""]
     lines += ["**Table II — mixed multi-task navigation**", "",
-              "| Method | Object SR | Relational SR | Overall SR | SPL | Tokens/Ep. | Episodes |",
-              "|---|---|---|---|---|---|---|"]
+              "| Method | Object SR | Relational SR | Overall SR | SPL | Tokens/Ep. | Parsed | Episodes |",
+              "|---|---|---|---|---|---|---|---|"]
     for m, r in tables["table2"].items():
         v = r.get("vs_ref", {})
         count = f"{r['episodes']} ({r['failed']} failed)" if r.get("failed") else f"{r['episodes']}"
         lines.append(f"| {_cell(m)} | {_f(r['object_sr'])}{_ci(v.get('object_sr'))} | {_f(r['relational_sr'])}{_ci(v.get('relational_sr'))} | "
-                     f"{_f(r['sr'])}{_ci(v.get('sr'))} | {_f(r['spl'])}{_ci(v.get('spl'))} | {_f(r['tokens'], 1)} | {count} |")
+                     f"{_f(r['sr'])}{_ci(v.get('sr'))} | {_f(r['spl'])}{_ci(v.get('spl'))} | {_f(r['tokens'], 1)} | {_f(r.get('parse'))} | {count} |")
     lines += ["", "**Table I — by spatial distribution**", "",
               "| Method | Same-region SR | Same-region SPL | Cross-region SR | Cross-region SPL |", "|---|---|---|---|---|"]
     for m, r in tables["table1"].items():

@@ -11,6 +11,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -40,7 +42,7 @@ from engine.runtime import run_mission
 
 
 @pytest.fixture(scope="module")
-def dual_log(tmp_path_factory: pytest.TempPathFactory) -> tuple[list[Event], MissionState]:
+def dual_log(tmp_path_factory: pytest.TempPathFactory) -> tuple[list[Event], MissionState, Path]:
     m = generate_episode("mixed", 1, 0)
     m = m.model_copy(update={"models": m.models.model_copy(update={"embedder": "hash"})})
     out = tmp_path_factory.mktemp("dual") / "dual.mcap"
@@ -48,11 +50,11 @@ def dual_log(tmp_path_factory: pytest.TempPathFactory) -> tuple[list[Event], Mis
                          models_info=models_info(m.models))
     events, report = read_log(out)
     assert not report.truncated
-    return events, result.state
+    return events, result.state, out
 
 
-def test_no_observation_of_one_robot_ever_reaches_the_other_robots_view(dual_log: tuple[list[Event], MissionState]) -> None:
-    events, _ = dual_log
+def test_no_observation_of_one_robot_ever_reaches_the_other_robots_view(dual_log: tuple[list[Event], MissionState, Path]) -> None:
+    events, _, _ = dual_log
     state = MissionState()
     for e in events:
         state = reduce(state, e)
@@ -75,8 +77,8 @@ def test_no_observation_of_one_robot_ever_reaches_the_other_robots_view(dual_log
     assert all(v.instances for v in state.views)
 
 
-def test_each_robots_decisions_fold_into_its_own_view_only(dual_log: tuple[list[Event], MissionState]) -> None:
-    events, final = dual_log
+def test_each_robots_decisions_fold_into_its_own_view_only(dual_log: tuple[list[Event], MissionState, Path]) -> None:
+    events, final, _ = dual_log
     turn: str | None = None
     proposed: dict[str, int] = {}
     for e in events:
@@ -97,8 +99,8 @@ def test_each_robots_decisions_fold_into_its_own_view_only(dual_log: tuple[list[
     assert final.hypotheses == ()  # the observer holds no hypothesis: their ids are a view's
 
 
-def test_the_second_task_is_issued_only_after_the_first_closed(dual_log: tuple[list[Event], MissionState]) -> None:
-    events, _ = dual_log
+def test_the_second_task_is_issued_only_after_the_first_closed(dual_log: tuple[list[Event], MissionState, Path]) -> None:
+    events, _, _ = dual_log
     assert events[0].policy["tasks"]["protocol"] == "sequential"
     assert events[0].policy["team"]["sharing"] == "none"
     regs = [(i, e) for i, e in enumerate(events) if isinstance(e, TasksRegistered)]
@@ -111,10 +113,10 @@ def test_the_second_task_is_issued_only_after_the_first_closed(dual_log: tuple[l
             assert i > regs[1][0]
 
 
-def test_a_robots_view_is_the_fold_of_its_own_events(dual_log: tuple[list[Event], MissionState]) -> None:
+def test_a_robots_view_is_the_fold_of_its_own_events(dual_log: tuple[list[Event], MissionState, Path]) -> None:
     """Dropping everything of r1 (its observations, its turns, the answers to its requests)
     from the log leaves r0's view exactly as it was."""
-    events, final = dual_log
+    events, final, _ = dual_log
     r1_turns: set[int] = set()
     asked_by_r1: set[str] = set()
     turn: str | None = None
@@ -145,18 +147,18 @@ def _without(state: MissionState, names: set[str]) -> MissionState:
     return replace(state, **{n: 0 for n in names})
 
 
-def test_the_run_replays_with_no_divergence(dual_log: tuple[list[Event], MissionState]) -> None:
-    events, _ = dual_log
+def test_the_run_replays_with_no_divergence(dual_log: tuple[list[Event], MissionState, Path]) -> None:
+    events, _, _ = dual_log
     policy = policy_from_log(events[0].preset, events[0].policy)
     report = replay(events, policy)
     assert report.divergence is None
 
 
-def test_vln_game_takes_the_nearest_frontier_unless_one_scores_past_the_switch(dual_log: tuple[list[Event], MissionState]) -> None:
+def test_vln_game_takes_the_nearest_frontier_unless_one_scores_past_the_switch(dual_log: tuple[list[Event], MissionState, Path]) -> None:
     from engine.policies.config import apply_overrides
     from engine.policies.shortlists import build_context
 
-    _, final = dual_log
+    _, final, _ = dual_log
     view = final.view("r0")
     cfg = make_policy("vln-game-dual").config
     ctx = build_context(view, cfg, ["r0"])
@@ -164,3 +166,15 @@ def test_vln_game_takes_the_nearest_frontier_unless_one_scores_past_the_switch(d
     assert feasible
     never = apply_overrides(cfg, {"exploration.vln_switch": 2.0})  # no score reaches it
     assert vln_game_assignment(view, never, ctx, ["r0"])["r0"] is feasible[0]
+
+
+def test_inspect_tells_each_named_instance_from_the_view_of_the_robot_that_named_it(dual_log: tuple[list[Event], MissionState, Path]) -> None:
+    from corelnav.cli import log_summary
+
+    _, final, out = dual_log
+    stories = log_summary(str(out), instances=True)["instances"]
+    assert stories
+    for key, story in stories.items():
+        iid, _, robot = key.partition("@")
+        assert robot in ("r0", "r1"), key
+        assert {src["robot"] for src in story["sources"]} == {robot}  # its own view's instance, not the observer's
