@@ -432,6 +432,8 @@ def _stories(state: Any, timelines: dict[str, list[dict[str, Any]]]) -> dict[str
     places = [(f"@{v.view_of}", v) for v in state.views] or [("", state)]
     for iid in wanted:
         for suffix, s in places:
+            if state.views and not (any(h.target_id == iid for h in s.hypotheses) or any(t.instance == iid for t in s.tasks)):
+                continue  # another robot named this id, of its own view
             inst = s.instances.get(iid) or next((i for i in s.instances.values() if iid in i.merged), None)
             if inst is not None:
                 out[f"{iid}{suffix}"] = instance_story(inst)

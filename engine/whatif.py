@@ -80,6 +80,12 @@ def whatif(
     end_tick = last_tick(events)
     if from_tick < 0 or from_tick > end_tick:
         raise ForkError(f"--from-tick {from_tick}: the log has ticks 0..{end_tick}")
+    parent_sharing = (start.policy.get("team") or {}).get("sharing", "shared") if isinstance(start.policy, dict) else "shared"
+    if policy.config.team.sharing != parent_sharing:
+        # the prefix was folded with per-robot views or without them; a fork cannot switch
+        raise ForkError(f"the fork's robots would share {'nothing' if policy.config.team.sharing == 'none' else 'one map'}, the parent's "
+                        f"{'shared nothing' if parent_sharing == 'none' else 'shared one map'} (team.sharing {parent_sharing}): "
+                        "fork with a preset of the same sharing, or run the other preset from the start")
     mission = mission_from_dict(start.mission, "MissionStarted.mission")
     prefix = fork_prefix(events, from_tick)
     fork_meta = {

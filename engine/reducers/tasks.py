@@ -30,5 +30,8 @@ def on_target_assigned(state: MissionState, e: TargetAssigned) -> MissionState:
 
 
 def on_task_closed(state: MissionState, e: TaskClosed) -> MissionState:
+    """The task is closed. In another robot's own view (robots that share nothing) only
+    that it ended is known: the closer's instance id names an instance of its own view."""
     task = state.task(e.task)
-    return state.with_task(replace(task, status="closed", robot=e.robot, instance=e.instance, closed_tick=e.tick))
+    mine = state.view_of is None or state.view_of == e.robot
+    return state.with_task(replace(task, status="closed", robot=e.robot, instance=e.instance if mine else task.instance, closed_tick=e.tick))

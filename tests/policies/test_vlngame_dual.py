@@ -178,3 +178,16 @@ def test_inspect_tells_each_named_instance_from_the_view_of_the_robot_that_named
         iid, _, robot = key.partition("@")
         assert robot in ("r0", "r1"), key
         assert {src["robot"] for src in story["sources"]} == {robot}  # its own view's instance, not the observer's
+
+
+def test_a_fork_keeps_the_parents_sharing(dual_log: tuple[list[Event], MissionState, Path], tmp_path: Path) -> None:
+    """The prefix was folded with per-robot views: a fork may change the policy, not whether robots share."""
+    from engine.mission import mission_from_dict
+    from engine.whatif import ForkError, whatif
+
+    events, _, _ = dual_log
+    gateway = build_gateway(mission_from_dict(events[0].mission, "mission").models)
+    with pytest.raises(ForkError, match="same sharing"):
+        whatif(events, 20, make_policy("corelnav"), make_adapter, gateway, out=None)
+    same = whatif(events, 20, make_policy("vln-game-dual"), make_adapter, gateway, out=tmp_path / "fork.mcap")
+    assert same.state.views and same.ticks > 20
