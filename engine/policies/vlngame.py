@@ -5,8 +5,10 @@ robot by path and scores each by the highest value of its similarity map in a 3 
 window around the frontier. The map holds, where objects were seen, a vision-language
 similarity of the target (and of the whole frame to the instruction). The best frontier
 wins when its score clears a switch threshold; otherwise the nearest frontier does:
-distance is only the fallback, never traded against the score. Its "equilibrium search"
-is the candidate identification, not this choice.
+distance is only the fallback, never traded against the score. Before any frontier,
+though, it takes "a closer look" at a candidate it has seen but not accepted: here, the
+nearest complementary viewpoint of an UNCERTAIN candidate (goals of kind ``view``), when
+there is one. Its "equilibrium search" is the candidate identification, not this choice.
 
 Here, without an image-text model, the similarity of an instance ``j`` is the text
 similarity its description ``d_j`` has to an open task — the larger of
@@ -55,12 +57,17 @@ def frontier_scores(state: MissionState, cfg: PolicyConfig, candidates: Sequence
 def vln_game_assignment(state: MissionState, cfg: PolicyConfig, ctx: FrontierContext, robots: Sequence[str]) -> dict[str, Candidate]:
     """Each robot's own VLN-Game frontier (robots share nothing, so nothing is avoided).
 
-    The ``exploration.vln_frontiers`` nearest feasible frontiers by path (ties by id);
-    the best-scoring one if its score reaches ``vln_switch``, else the nearest.
+    A closer look first: the nearest viewpoint of an UNCERTAIN candidate, if any. Else the
+    ``exploration.vln_frontiers`` nearest feasible frontiers by path (ties by id): the
+    best-scoring one if its score reaches ``vln_switch``, else the nearest.
     """
     ec = cfg.exploration
     chosen: dict[str, Candidate] = {}
     for r in robots:
+        views = sorted((c for c in ctx.feasible.get(r, ()) if c.frontier.kind == "view"), key=lambda c: (c.length_m, c.frontier.id))
+        if views:
+            chosen[r] = views[0]
+            continue
         feasible = [c for c in ctx.feasible.get(r, ()) if c.frontier.kind == "frontier"] or list(ctx.feasible.get(r, ()))
         nearest = sorted(feasible, key=lambda c: (c.length_m, c.frontier.id))[: ec.vln_frontiers]
         if not nearest:

@@ -191,3 +191,27 @@ def test_a_fork_keeps_the_parents_sharing(dual_log: tuple[list[Event], MissionSt
         whatif(events, 20, make_policy("corelnav"), make_adapter, gateway, out=None)
     same = whatif(events, 20, make_policy("vln-game-dual"), make_adapter, gateway, out=tmp_path / "fork.mcap")
     assert same.state.views and same.ticks > 20
+
+
+def test_vln_game_takes_a_closer_look_at_an_uncertain_candidate_before_any_frontier(dual_log: tuple[list[Event], MissionState, Path]) -> None:
+    from dataclasses import replace as dc_replace
+
+    from engine.policies.frontiers import Frontier
+    from engine.policies.shortlists import Candidate, build_context
+
+    _, final, _ = dual_log
+    view = final.view("r0")
+    cfg = make_policy("vln-game-dual").config
+    ctx = build_context(view, cfg, ["r0"])
+    frontiers = [c for c in ctx.feasible.get("r0", ()) if c.frontier.kind == "frontier"]
+    assert frontiers
+
+    def viewpoint(k: int, length: float) -> Candidate:
+        f = Frontier(900 + k, (0, 0), (0.0, 0.0), 0, (1.0, 0.0), kind="view")
+        return Candidate("r0", f, "t1", 0.0, 0.0, 0.0, 0.0, 0.0, 0, 0.0, length, np.zeros(0, np.int64), (), np.zeros(0, np.int64),
+                         np.zeros(0, np.int64))
+
+    far, farther = viewpoint(0, 25.0), viewpoint(1, 30.0)
+    looked = dc_replace(ctx, feasible={"r0": (*frontiers, farther, far)})
+    assert vln_game_assignment(view, cfg, looked, ["r0"])["r0"] is far  # the nearest viewpoint, however far
+    assert vln_game_assignment(view, cfg, ctx, ["r0"])["r0"].frontier.kind == "frontier"  # none: a frontier
