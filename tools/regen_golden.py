@@ -1,6 +1,6 @@
 """Regenerate the golden logs in tests/golden (run after an intended behaviour change).
 
-    .venv/bin/python tools/regen_golden.py
+    .venv/bin/python tools/regen_golden.py [PRESET ...]     # every case, or those presets'
 
 A golden log is a short recorded mission; CI replays each one strictly
 (tests/core/test_golden_logs.py). A divergence there means the engine no longer makes
@@ -19,11 +19,15 @@ from engine.policies.presets import make_policy, prepare_mission
 from engine.runtime import run_mission
 
 GOLDEN = Path(__file__).resolve().parents[1] / "tests" / "golden"
-CASES = (("mixed", 2, "corelnav", 50), ("relational", 4, "no-crossnode", 40), ("objnav2", 0, "co-navgpt", 40))
+CASES = (("mixed", 2, "corelnav", 50), ("relational", 4, "no-crossnode", 40), ("objnav2", 0, "co-navgpt", 40),
+         ("mixed", 2, "vln-game-dual", 60))
 
 
-def main() -> None:
+def main(only: list[str] | None = None) -> None:
+    """Every case, or those whose preset is in ``only`` (``regen_golden.py vln-game-dual``)."""
     for suite, index, preset, ticks in CASES:
+        if only and preset not in only:
+            continue
         m = generate_episode(suite, index, 0)
         m = m.model_copy(update={"models": m.models.model_copy(update={"embedder": "hash"})})
         policy = make_policy(preset)
@@ -35,4 +39,6 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    import sys
+
+    main(sys.argv[1:])
