@@ -1,6 +1,6 @@
 """The robustness study (issue 16): the same episodes under each detector model.
 
-    .venv/bin/python tools/robustness.py [--episodes 10] [--seed 100] [--methods corelnav,embedding,no-crossnode]
+    .venv/bin/python tools/robustness.py [--episodes 10] [--seed 100] [--methods corelnav,embedding,no-crossnode,vln-game-dual]
                                          [--profiles oracle,realistic,harsh] [--workers 2]
 
 ``--episodes`` is one count for every profile, or per profile (``12,realistic=30``: 30
@@ -94,7 +94,7 @@ def table(results: dict[str, tuple[int, dict[str, Any]]]) -> str:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--suite", default="mixed")
-    ap.add_argument("--methods", default="corelnav,embedding,no-crossnode")
+    ap.add_argument("--methods", default="corelnav,embedding,no-crossnode,vln-game-dual")
     ap.add_argument("--profiles", default="oracle,realistic,harsh")
     ap.add_argument("--episodes", default="10", help="N, or per profile: 12,realistic=30")
     ap.add_argument("--seed", type=int, default=100, help="not the README's bench seed (0)")

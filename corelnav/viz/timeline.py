@@ -29,6 +29,8 @@ from engine.events.types import (
     MissionStarted,
     ModelRequested,
     PanoramaCaptured,
+    PolicyInvoked,
+    RobotTurnBegan,
     VerificationJudged,
 )
 from engine.policies.config import FieldConfig, PolicyConfig, VerifyConfig, logged_config
@@ -62,6 +64,16 @@ class Judgment:
     state: MissionState
     #: the evidence image the verifier saw (PNG bytes from the request), when it was sent
     image_png: bytes | None = None
+    #: the robot whose own judgment it was, when robots shared nothing (its view holds
+    #: the ids the judgment names)
+    robot: str | None = None
+
+    @property
+    def judged_on(self) -> MissionState:
+        """The state whose ids the judgment names: the robot's own view, or the shared state."""
+        if self.state.views and self.robot is not None:
+            return self.state.view(self.robot)
+        return self.state
 
 
 @dataclass(frozen=True)
@@ -117,7 +129,7 @@ def _snapshot(tick: int, state: MissionState, acc: _Acc) -> TickSnapshot:
 def _request_image(req: ModelRequested | None) -> bytes | None:
     if req is None:
         return None
-    b64 = req.payload.get("image_png_b64")
+    b64 = req.payload.get("image_png_b64", req.payload.get("top_view_png_b64"))  # CoRelNav's, or VLN-Game's top view
     return base64.b64decode(b64) if isinstance(b64, str) else None
 
 
@@ -169,9 +181,14 @@ class SnapshotFolder:
         if self.current is None or not self.dirty:
             return None
         acc = self.acc
+        turn = self.state.turn
         for e in self.unfolded:
+            if isinstance(e, PolicyInvoked):
+                turn = None
+            elif isinstance(e, RobotTurnBegan):
+                turn = e.robot
             if isinstance(e, VerificationJudged):
-                acc.judgments.append(Judgment(e, self.state if state is None else state, _request_image(acc.requests.get(e.request_id))))
+                acc.judgments.append(Judgment(e, self.state if state is None else state, _request_image(acc.requests.get(e.request_id)), turn))
             if state is None:
                 self.state = reduce(self.state, e)
         if state is not None:
@@ -289,7 +306,7 @@ def evidence_image(j: Judgment, roi_m: float, at_node: bool = False, surface_row
         if img is not None:
             return np.ascontiguousarray(img[:, :, ::-1])
     e = j.event
-    st = j.state
+    st = j.judged_on
     if not e.nodes or e.target_id not in st.instances or any(n >= len(st.topology.nodes) for n in e.nodes):
         return None
     try:

@@ -46,3 +46,29 @@ def test_statuses_follow_the_hypotheses(viz_log: Path) -> None:
                 assert status[h.target_id] != "none"
         seen |= set(status.values())
     assert {"uncertain", "verified", "none"} <= seen
+
+
+def test_a_judgment_of_robots_that_shared_nothing_is_drawn_from_the_judging_robots_own_view() -> None:
+    import dataclasses
+
+    from engine.events.types import RobotTurnBegan
+
+    golden = Path(__file__).resolve().parents[1] / "golden" / "mixed-2-vln-game-dual.mcap"
+    events, _ = read_log(golden)
+    turns: dict[int, str] = {}
+    turn = None
+    for e in events:
+        turn = e.robot if isinstance(e, RobotTurnBegan) else (None if type(e).__name__ == "PolicyInvoked" else turn)
+        if isinstance(e, VerificationJudged):
+            assert turn is not None
+            turns[e.seq] = turn
+    got = [j for s in snapshots(events) for j in s.judgments]
+    assert got and all(j.robot == turns[j.event.seq] for j in got)
+    for j in got:
+        assert j.judged_on is j.state.view(j.robot or "")  # its own view, whose ids the judgment names
+        if j.event.target_id in j.judged_on.instances:
+            assert j.judged_on.instances[j.event.target_id].observers == {j.robot}
+    asked = [j for j in got if j.image_png is not None]  # VLN-Game's top view, as the verifier got it
+    assert asked
+    redrawn = evidence_image(dataclasses.replace(asked[0], image_png=None), verify_roi(events))
+    assert redrawn is not None and int(redrawn.std()) > 0
