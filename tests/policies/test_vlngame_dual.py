@@ -6,7 +6,8 @@
 * its decisions are recorded after its ``RobotTurnBegan`` and fold into its view only;
 * the tasks are issued one after another (the paper's protocol for external
   baselines): the second only after the first closed;
-* the run replays with no divergence.
+* the run replays with no divergence (the golden log's full replay is
+  tests/core/test_golden_logs.py's).
 """
 
 from __future__ import annotations
@@ -16,9 +17,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from adapters.sim.episodes import generate_episode
 from corelnav.backends import make_adapter
-from corelnav.providers import build_gateway, models_info
+from corelnav.providers import build_gateway
 from engine.events.base import Event
 from engine.events.log import read_log
 from engine.events.types import (
@@ -33,24 +33,22 @@ from engine.events.types import (
     TasksRegistered,
 )
 from engine.hashing import state_hash
-from engine.policies.presets import make_policy, policy_from_log
+from engine.policies.presets import make_policy
 from engine.policies.vlngame import vln_game_assignment
 from engine.reducers import fold, reduce
 from engine.reducers.state import MissionState
-from engine.replay import replay
-from engine.runtime import run_mission
+
+#: a recorded vln-game-dual mission (mixed 2, 60 ticks: both robots explore, r0 proposes
+#: and verifies candidates, the first task closes and the second is issued); CI replays it
+#: strictly (tests/core/test_golden_logs.py), and tools/regen_golden.py re-records it
+GOLDEN = Path(__file__).resolve().parents[1] / "golden" / "mixed-2-vln-game-dual.mcap"
 
 
 @pytest.fixture(scope="module")
-def dual_log(tmp_path_factory: pytest.TempPathFactory) -> tuple[list[Event], MissionState, Path]:
-    m = generate_episode("mixed", 1, 0)
-    m = m.model_copy(update={"models": m.models.model_copy(update={"embedder": "hash"})})
-    out = tmp_path_factory.mktemp("dual") / "dual.mcap"
-    result = run_mission(m, make_adapter(m), make_policy("vln-game-dual"), build_gateway(m.models), out=out, ticks=200,
-                         models_info=models_info(m.models))
-    events, report = read_log(out)
-    assert not report.truncated
-    return events, result.state, out
+def dual_log() -> tuple[list[Event], MissionState, Path]:
+    events, report = read_log(GOLDEN)
+    assert not report.truncated and events[0].preset == "vln-game-dual"
+    return events, fold(events), GOLDEN
 
 
 def test_no_observation_of_one_robot_ever_reaches_the_other_robots_view(dual_log: tuple[list[Event], MissionState, Path]) -> None:
@@ -147,14 +145,9 @@ def _without(state: MissionState, names: set[str]) -> MissionState:
     return replace(state, **{n: 0 for n in names})
 
 
-def test_the_run_replays_with_no_divergence(dual_log: tuple[list[Event], MissionState, Path]) -> None:
-    events, _, _ = dual_log
-    policy = policy_from_log(events[0].preset, events[0].policy)
-    report = replay(events, policy)
-    assert report.divergence is None
-
-
 def test_vln_game_takes_the_nearest_frontier_unless_one_scores_past_the_switch(dual_log: tuple[list[Event], MissionState, Path]) -> None:
+    from dataclasses import replace as dc_replace
+
     from engine.policies.config import apply_overrides
     from engine.policies.shortlists import build_context
 
@@ -162,10 +155,11 @@ def test_vln_game_takes_the_nearest_frontier_unless_one_scores_past_the_switch(d
     view = final.view("r0")
     cfg = make_policy("vln-game-dual").config
     ctx = build_context(view, cfg, ["r0"])
-    feasible = sorted(ctx.feasible.get("r0", ()), key=lambda c: (c.length_m, c.frontier.id))
+    feasible = sorted((c for c in ctx.feasible.get("r0", ()) if c.frontier.kind == "frontier"), key=lambda c: (c.length_m, c.frontier.id))
     assert feasible
+    frontiers_only = dc_replace(ctx, feasible={"r0": tuple(feasible)})  # no candidate to look closer at
     never = apply_overrides(cfg, {"exploration.vln_switch": 2.0})  # no score reaches it
-    assert vln_game_assignment(view, never, ctx, ["r0"])["r0"] is feasible[0]
+    assert vln_game_assignment(view, never, frontiers_only, ["r0"])["r0"] is feasible[0]
 
 
 def test_inspect_tells_each_named_instance_from_the_view_of_the_robot_that_named_it(dual_log: tuple[list[Event], MissionState, Path]) -> None:
@@ -214,4 +208,7 @@ def test_vln_game_takes_a_closer_look_at_an_uncertain_candidate_before_any_front
     far, farther = viewpoint(0, 25.0), viewpoint(1, 30.0)
     looked = dc_replace(ctx, feasible={"r0": (*frontiers, farther, far)})
     assert vln_game_assignment(view, cfg, looked, ["r0"])["r0"] is far  # the nearest viewpoint, however far
-    assert vln_game_assignment(view, cfg, ctx, ["r0"])["r0"].frontier.kind == "frontier"  # none: a frontier
+    assert vln_game_assignment(view, cfg, dc_replace(ctx, feasible={"r0": tuple(frontiers)}), ["r0"])["r0"].frontier.kind == "frontier"
+    real = sorted((c for c in ctx.feasible.get("r0", ()) if c.frontier.kind == "view"), key=lambda c: (c.length_m, c.frontier.id))
+    if real:  # the log's own UNCERTAIN candidate: its nearest viewpoint
+        assert vln_game_assignment(view, cfg, ctx, ["r0"])["r0"] is real[0]
