@@ -806,7 +806,8 @@ def _method_list(text: str) -> list[str]:
 @click.option("--oracle-tasks", is_flag=True, default=False,
               help="Hand the engine each episode's structured tasks; by default it gets the instruction and parses it.")
 @click.option("--parser", type=click.Choice(["rules", "llm"]), default=None,
-              help="Parser of the instruction (models.parser; default the rule parser; llm: the mission's endpoint).")
+              help="Parser of the instruction (models.parser; default the rule parser). llm: the generated episodes' endpoint, "
+                   "http://127.0.0.1:8000/v1 (a local OpenAI-compatible server); a bench does not apply --llm-url settings yet.")
 @protocol_option
 def bench(suite: str, methods: str, n: int, seed: int, workers: int | None, executor: str, scheduler: str | None, db: str | None,
           json_path: str | None, md_path: str | None, logs_dir: str, robots: str | None, ticks: int | None, embedder: str | None,

@@ -33,6 +33,7 @@ from engine.events.types import CommandIssued, MissionEnded, MissionStarted, Mod
 from engine.gateway import Gateway
 from engine.mission import Mission, mission_from_dict
 from engine.policies.base import Policy
+from engine.policies.config import logged_config
 from engine.reducers.mission import with_policy_rules
 from engine.runtime import Recorder, RunResult, open_writer, run_loop
 from engine.snapshots import rebuild_at
@@ -80,12 +81,11 @@ def whatif(
     end_tick = last_tick(events)
     if from_tick < 0 or from_tick > end_tick:
         raise ForkError(f"--from-tick {from_tick}: the log has ticks 0..{end_tick}")
-    parent_sharing = (start.policy.get("team") or {}).get("sharing", "shared") if isinstance(start.policy, dict) else "shared"
+    parent_sharing = logged_config(start.policy).team.sharing
     if policy.config.team.sharing != parent_sharing:
         # the prefix was folded with per-robot views or without them; a fork cannot switch
-        raise ForkError(f"the fork's robots would share {'nothing' if policy.config.team.sharing == 'none' else 'one map'}, the parent's "
-                        f"{'shared nothing' if parent_sharing == 'none' else 'shared one map'} (team.sharing {parent_sharing}): "
-                        "fork with a preset of the same sharing, or run the other preset from the start")
+        raise ForkError(f"team.sharing: the fork's is {policy.config.team.sharing}, the parent's {parent_sharing} (its prefix was "
+                        "folded so): fork with a preset of the same sharing, or run the other preset from the start")
     mission = mission_from_dict(start.mission, "MissionStarted.mission")
     prefix = fork_prefix(events, from_tick)
     fork_meta = {

@@ -412,11 +412,10 @@ class MissionState:
         return self.round >= self.rules.max_rounds - 1
 
     def first_rgb_of(self, instance: int) -> np.ndarray | None:
-        """The first RGB frame ``instance`` (or an instance merged into it) was detected in."""
-        inst = self.instances.get(instance)
-        ids = (instance, *(inst.merged if inst is not None else ()))
-        seen = [self.first_rgb[i] for i in ids if i in self.first_rgb]
-        return min(seen, key=lambda tv: tv[0])[1] if seen else None
+        """The first RGB frame ``instance`` was detected in (merges rename the keys to
+        their survivor, keeping the earlier frame: ``association.rename``)."""
+        seen = self.first_rgb.get(instance)
+        return None if seen is None else seen[1]
 
     def view(self, robot_id: str) -> MissionState:
         """Robot ``robot_id``'s own view of the mission (``views``)."""

@@ -92,18 +92,21 @@ def owners(state: MissionState, e: Event) -> frozenset[str]:
     return everyone
 
 
+def _stamped(state: MissionState, e: Event) -> MissionState:
+    return replace(state, tick=max(state.tick, e.tick), seq=e.seq)
+
+
 def split(state: MissionState, e: Event, fold: Fold) -> MissionState:
     """Fold ``e`` into the views that may know it and into the observer's state."""
     if isinstance(e, RobotTurnBegan):
-        return replace(state, turn=e.robot, tick=max(state.tick, e.tick), seq=e.seq)
+        return replace(_stamped(state, e), turn=e.robot)
     who = owners(state, e)
     views = tuple(fold(v, e) if v.view_of in who else v for v in state.views)
     if isinstance(e, VIEW_ONLY):
-        observer = replace(state, tick=max(state.tick, e.tick), seq=e.seq)
+        observer = _stamped(state, e)
     elif isinstance(e, ModelRequested):
         # the request is pending for the runtime and counted; no hypothesis is in flight
-        observer = models.on_model_requested(state, e)
-        observer = replace(observer, tick=max(observer.tick, e.tick), seq=e.seq)
+        observer = _stamped(models.on_model_requested(state, e), e)
     else:
         observer = fold(state, e)
     if isinstance(e, GoalsAssigned):
