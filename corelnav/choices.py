@@ -25,7 +25,15 @@ PRESETS: tuple[str, ...] = (
 PROTOCOLS: tuple[str, ...] = ("pool", "sequential")
 
 #: ``adapters.sim.episodes.SUITES``
-SUITES: tuple[str, ...] = ("objnav2", "mixed", "relational", "four-task")
+SUITES: tuple[str, ...] = (
+    "objnav2",
+    "mixed",
+    "relational",
+    "four-task",
+    "objnav2-large",
+    "mixed-large",
+    "relational-large",
+)
 
 #: ``engine.mission.ModelsSpec.embedder``
 EMBEDDERS: tuple[str, ...] = ("minilm", "hash")

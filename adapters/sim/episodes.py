@@ -49,7 +49,7 @@ from adapters.sim.world import (
 )
 from engine.events.base import Pose
 from engine.events.types import PREDICATE_ARITY, Clause, TaskSpec
-from engine.mission import Mission, RobotSpec
+from engine.mission import MapSpec, Mission, RobotSpec
 from engine.relations import footprint_gap, holds
 
 SUITES: dict[str, tuple[str, ...]] = {
@@ -57,7 +57,12 @@ SUITES: dict[str, tuple[str, ...]] = {
     "mixed": ("object", "relational"),
     "relational": ("one", "multi"),
     "four-task": ("object", "one", "object", "multi"),
+    "objnav2-large": ("object", "object"),
+    "mixed-large": ("object", "relational"),
+    "relational-large": ("one", "multi"),
 }
+#: suites in large homes (``generate_world(scale="large")``; see ``LargeRules``)
+LARGE_SUITES = frozenset(s for s in SUITES if s.endswith("-large"))
 DEFAULT_ROBOTS = 2
 SAME_REGION_M = 5.0
 START_CLEARANCE = 0.5
@@ -98,6 +103,30 @@ PHRASES: dict[str, tuple[str, ...]] = {
     "between": ("between",),
 }
 VERBS = ("find", "go to", "look for", "locate", "navigate to")
+
+
+@dataclass(frozen=True)
+class LargeRules:
+    """What a large suite's episodes add to the standard rules (issue 13).
+
+    * ``budget_ticks``: the primitive budget, for houses of 300-800 m2.
+    * ``map_size_m``: the shared map's side; an episode whose house does not fit in it
+      from the team's start is rejected (the engine's map is centred on the start).
+    * ``same_room_supports``: a relational clause is chosen only if a support that makes
+      it true stands in the target's room (a "near" through a wall is rare in speech).
+    * ``spread_distractors``: some distractor of a relational goal is in another room.
+    * ``object_max_instances``: an object goal's category has at most this many
+      instances (a chair is everywhere in a large home; a washing machine is not).
+    """
+
+    budget_ticks: int = 900
+    map_size_m: float = 80.0
+    same_room_supports: bool = True
+    spread_distractors: bool = True
+    object_max_instances: int = 2
+
+
+LARGE = LargeRules()
 
 
 class _Reject(Exception):
@@ -150,13 +179,19 @@ def partial_match(world: World, obj: Obj, clauses: Sequence[Clause]) -> bool:
     return any(relaxed_holds(world, obj, c.predicate, c.supports) for c in clauses)
 
 
-def true_clauses(world: World, obj: Obj) -> list[ClauseKey]:
-    """Every (predicate, support categories) clause true of ``obj`` in ``world``."""
+def true_clauses(world: World, obj: Obj, same_room: bool = False) -> list[ClauseKey]:
+    """Every (predicate, support categories) clause true of ``obj`` in ``world``.
+
+    ``same_room``: only clauses made true by supports in ``obj``'s own room.
+    """
     out: set[ClauseKey] = set()
     near_objs = [
         s
         for s in world.objects
-        if s.id != obj.id and s.category != obj.category and footprint_gap(obj.box, s.box) <= 2.0
+        if s.id != obj.id
+        and s.category != obj.category
+        and footprint_gap(obj.box, s.box) <= 2.0
+        and (not same_room or s.room == obj.room)
     ]
     for s in near_objs:
         for p in ("near", "next_to", "under", "on", "above"):
@@ -193,8 +228,11 @@ def find_relational_goal(
     exclude: set[str],
     grid: NavGrid,
     component: int,
+    large: LargeRules | None = None,
 ) -> RelGoal:
-    """A target + clauses of ``kind`` ('one' or 'multi') that is unique with a distractor."""
+    """A target + clauses of ``kind`` ('one' or 'multi') that is unique with a distractor.
+
+    ``large`` adds a large suite's rules (:class:`LargeRules`)."""
     counts: dict[str, int] = {}
     for o in world.objects:
         counts[o.category] = counts.get(o.category, 0) + 1
@@ -208,7 +246,7 @@ def find_relational_goal(
     for no_near in passes:
         for j in rng.permutation(len(cands)):
             t = cands[int(j)]
-            tc = true_clauses(world, t)
+            tc = true_clauses(world, t, same_room=large is not None and large.same_room_supports)
             if not tc:
                 continue
             options: list[tuple[Clause, ...]] = []
@@ -237,6 +275,10 @@ def find_relational_goal(
                     continue  # prefer two-clause descriptions half the time
                 d = _unique_with_distractors(world, t, clauses)
                 if d is None:
+                    continue
+                if large is not None and large.spread_distractors and all(
+                    world.obj(i).room == t.room for i in d
+                ):
                     continue
                 if not len(success_cells(world, grid, [t], component)):
                     break
@@ -367,7 +409,8 @@ def instruction_text(verb: str, phrases: Sequence[str]) -> str:
 
 
 def _build(suite: str, name: str, ep_seed: int, n_robots: int) -> Mission:
-    world = generate_world(ep_seed)
+    large = LARGE if suite in LARGE_SUITES else None
+    world = generate_world(ep_seed, scale="large" if large is not None else "standard")
     rng = rng_for("episode", ep_seed)
     grid = NavGrid(world)
     labels, counts = np.unique(grid.labels[grid.labels >= 0], return_counts=True)
@@ -385,7 +428,12 @@ def _build(suite: str, name: str, ep_seed: int, n_robots: int) -> Mission:
     for i, kind in enumerate(kinds):
         tid = f"t{i}"
         if kind == "object":
-            avail = [c for c in present if c not in used]
+            avail = [
+                c
+                for c in present
+                if c not in used
+                and (large is None or len(world.of_category(c)) <= large.object_max_instances)
+            ]
             # keep the relational targets' categories free for them
             for j in rng.permutation(len(avail)):
                 cat = avail[int(j)]
@@ -408,7 +456,7 @@ def _build(suite: str, name: str, ep_seed: int, n_robots: int) -> Mission:
             }
         else:
             rk = kind if kind in ("one", "multi") else ("one" if rng.random() < 0.5 else "multi")
-            goal = find_relational_goal(world, rng, rk, used, grid, component)
+            goal = find_relational_goal(world, rng, rk, used, grid, component, large)
             cat = goal.target.category
             used.add(cat)
             cells = success_cells(world, grid, [goal.target], component)
@@ -443,6 +491,14 @@ def _build(suite: str, name: str, ep_seed: int, n_robots: int) -> Mission:
         x, y = grid.xy(r, c)
         yaw = round(float(rng.uniform(-math.pi, math.pi)), 3)
         robots.append(RobotSpec(id=f"r{i}", start=Pose(x=round(x, 3), y=round(y, 3), yaw=yaw)))
+    extra: dict[str, Any] = {}
+    if large is not None:
+        cx = sum(rb.start.x for rb in robots) / len(robots)
+        cy = sum(rb.start.y for rb in robots) / len(robots)
+        half = large.map_size_m / 2 - 1.0
+        if max(cx, world.width - cx, cy, world.depth - cy) > half:
+            raise _Reject("house does not fit the shared map from the start")
+        extra = {"budget_ticks": large.budget_ticks, "map": MapSpec(size_m=large.map_size_m)}
     gt = {
         "tasks": gt_tasks,
         "region": "same" if region_distance < SAME_REGION_M else "cross",
@@ -456,10 +512,10 @@ def _build(suite: str, name: str, ep_seed: int, n_robots: int) -> Mission:
         instruction=instruction_text(verb, phrases),
         tasks=tuple(specs),
         robots=tuple(robots),
-        budget_ticks=600,
         world=world.to_dict(),
         ground_truth=gt,
         suite=suite,
+        **({"budget_ticks": 600} | extra),
     )
 
 

@@ -12,8 +12,17 @@ from collections.abc import Sequence
 import numpy as np
 
 from adapters.sim.catalog import CATALOG
-from adapters.sim.world import WALL_HEIGHT, Door, Obj, Rect, Room, round_mm
+from adapters.sim.world import WALL_HEIGHT, WALL_THICKNESS, Door, Obj, Rect, Room, round_mm
 from engine.relations import Box
+
+#: alcoves (``Placer.nook``): the stub's length and the pocket's slack around its object
+NOOK_STUB_M = (1.1, 1.5)
+NOOK_SLACK_M = (0.3, 0.5)
+#: what stands in an alcove in a large home (object goals, none of them tall and wide)
+NOOK_CATEGORIES = (
+    "plant", "trash_can", "stool", "cabinet", "shelving", "armchair", "fire_extinguisher", "bench",
+    "washing_machine", "dresser", "lamp", "chair",
+)  # fmt: skip
 
 
 class Placer:
@@ -249,6 +258,49 @@ class Placer:
                 return o
         return None
 
+    def nook(self, cat: str, walls: list[Rect]) -> Obj | None:
+        """An alcove: a full-height wall stub out from a side near a corner, ``cat`` in the pocket.
+
+        The stub (``NOOK_STUB_M`` long, ``WALL_THICKNESS`` thick) stands at right angles
+        to one wall; the pocket between it and the corner's other wall holds ``cat`` at
+        its back, so it is seen only through the pocket's opening: from few viewpoints.
+        The stub is appended to ``walls``; the pocket and the floor in front of its
+        opening are kept free of later furniture. ``None`` (nothing added) when the
+        room has no corner clear of doorways for it.
+        """
+        w, d, h = self._size(cat)
+        small, big = sorted((w, d))
+        r = self.inner
+        t = WALL_THICKNESS
+        for _ in range(10):
+            sx = 1.0 if self.rng.random() < 0.5 else -1.0  # the corner: +1 at xmin, -1 at xmax
+            sy = 1.0 if self.rng.random() < 0.5 else -1.0
+            cx = r.xmin if sx > 0 else r.xmax
+            cy = r.ymin if sy > 0 else r.ymax
+            stub_along_y = bool(self.rng.random() < 0.5)
+            width = small + float(self.rng.uniform(*NOOK_SLACK_M))  # the pocket's opening
+            length = max(float(self.rng.uniform(*NOOK_STUB_M)), big + 0.45)
+            if stub_along_y:  # stub parallel to y at x = cx + sx * width; the pocket opens along y
+                if r.w < width + t + 1.6 or r.h < length + 1.6:
+                    continue
+                sx0 = cx + sx * width
+                stub = _span(sx0, sx0 + sx * t, cy, cy + sy * length)
+                front = _span(cx, sx0 + sx * t, cy, cy + sy * (length + 0.9))
+                fp = _span(cx + sx * 0.03, cx + sx * (0.03 + small), cy, cy + sy * big)
+            else:
+                if r.h < width + t + 1.6 or r.w < length + 1.6:
+                    continue
+                sy0 = cy + sy * width
+                stub = _span(cx, cx + sx * length, sy0, sy0 + sy * t)
+                front = _span(cx, cx + sx * (length + 0.9), cy, sy0 + sy * t)
+                fp = _span(cx, cx + sx * big, cy + sy * 0.03, cy + sy * (0.03 + small))
+            if any(front.grown(0.05).overlaps(k) for k in self.keepout) or not self._floor_free(fp):
+                continue
+            walls.append(Rect(*(round_mm(v) for v in (stub.xmin, stub.ymin, stub.xmax, stub.ymax))))
+            self.keepout.append(front)
+            return self._add(cat, fp, 0.0, h, "floor")
+        return None
+
     def around(self, cat: str, table: Obj | None, k: int) -> list[Obj]:
         """Up to ``k`` chairs around a table, gaps 0.05-0.3 m (so they are next_to it)."""
         if table is None:
@@ -272,6 +324,11 @@ class Placer:
             if self._floor_free(fp, margin=0.03):
                 out.append(self._add(cat, fp, 0.0, h, "floor"))
         return out
+
+
+def _span(x0: float, x1: float, y0: float, y1: float) -> Rect:
+    """The rectangle between two x and two y values given in any order."""
+    return Rect(min(x0, x1), min(y0, y1), max(x0, x1), max(y0, y1))
 
 
 def _maybe(rng: np.random.Generator, p: float) -> bool:

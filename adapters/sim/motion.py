@@ -4,8 +4,11 @@ The paper's low-level actions are 0.25 m forward and 30-degree turns; each tick 
 executes at most one. A colliding forward moves **as far as is free** (sampled every
 1 cm along the step, no sliding) and reports ``collided=True``; a blocked robot may move
 0 m. Robots are discs of radius 0.18 m; obstacles are walls and floor-standing object
-footprints (see ``Obj.is_obstacle``). Robots do not collide with each other (like the
-paper's dual-robot Habitat setup, which simulates each agent independently).
+footprints (see ``Obj.is_obstacle``). Robots are obstacles to each other too: a forward
+step that would bring a robot's disc into a teammate's (discs closer than the sum of
+their radii, and closer than they were) is not executed at all, a blocked action
+(``collided=True``, 0 m); robots move in mission order within a tick, so a robot sees
+where the teammates before it have just moved.
 
 Path following mimics a robot's navigation stack: drop path points within ``REACH_M``,
 turn toward the next point while the heading error exceeds ``HEADING_TOL``, else step
@@ -76,12 +79,26 @@ class Collider:
         return bool(self.clearance(np.array([x]), np.array([y]))[0] >= self.radius)
 
 
-def forward(col: Collider, s: State, step: float = FORWARD_M) -> tuple[State, float, bool]:
-    """Move ``step`` along the heading, or as far as is free; returns (state, moved, collided)."""
+def forward(
+    col: Collider,
+    s: State,
+    step: float = FORWARD_M,
+    others: Sequence[tuple[float, float, float]] = (),
+) -> tuple[State, float, bool]:
+    """Move ``step`` along the heading, or as far as is free; returns (state, moved, collided).
+
+    ``others``: teammates as ``(x, y, d_min)``, ``d_min`` the sum of both radii. A step
+    that would come closer than ``d_min`` to one (and closer than it starts) is blocked
+    whole: robots do not push into each other.
+    """
     n = max(1, int(round(step / 0.01)))
     fr = np.arange(1, n + 1) / n * step
     xs = s.x + fr * math.cos(s.yaw)
     ys = s.y + fr * math.sin(s.yaw)
+    for ox, oy, d_min in others:
+        gap = np.hypot(xs - ox, ys - oy)
+        if bool(((gap < d_min) & (gap < math.hypot(s.x - ox, s.y - oy))).any()):
+            return s, 0.0, True
     ok = col.clearance(xs, ys) >= col.radius
     if ok.all():
         return State(float(xs[-1]), float(ys[-1]), s.yaw), float(step), False
@@ -254,3 +271,22 @@ class NavGrid:
         cells.reverse()
         pts = [self.xy(k // self.nx, k % self.nx) for k in cells]
         return pts[1::3] + ([pts[-1]] if (len(pts) - 1) % 3 else [])
+
+
+def unreachable_rooms(world: World, grid: NavGrid | None = None) -> list[int]:
+    """Rooms (ids) with no navigable cell, 0.3 m inside their walls, in the largest
+    navigable component: furniture can wall off a room's part beyond a doorway."""
+    g = grid if grid is not None else NavGrid(world)
+    labels = g.labels[g.labels >= 0]
+    if not labels.size:
+        return [r.id for r in world.rooms]
+    ids, counts = np.unique(labels, return_counts=True)
+    main = int(ids[int(np.argmax(counts))])
+    out = []
+    for r in world.rooms:
+        inner = r.interior.grown(-0.3)
+        r0, c0 = g.cell(inner.xmin, inner.ymin)
+        r1, c1 = g.cell(inner.xmax, inner.ymax)
+        if not (g.labels[max(r0, 0) : r1 + 1, max(c0, 0) : c1 + 1] == main).any():
+            out.append(r.id)
+    return out

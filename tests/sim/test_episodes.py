@@ -8,6 +8,8 @@ import numpy as np
 import pytest
 
 from adapters.sim.episodes import (
+    LARGE,
+    LARGE_SUITES,
     SUITES,
     description_holds,
     generate_episode,
@@ -35,7 +37,7 @@ def test_suite_episodes(suite: tuple[str, list[Mission]]) -> None:
         assert (
             m.name == f"{name}-{i:04d}"
             and m.suite == name
-            and m.budget_ticks == 600
+            and m.budget_ticks == (LARGE.budget_ticks if name in LARGE_SUITES else 600)
             and len(m.robots) == 2
         )
         assert m.world is not None and m.ground_truth is not None
