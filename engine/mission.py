@@ -74,6 +74,10 @@ class RobotSpec(Frozen):
     radius: float = Field(0.18, gt=0.0, le=2.0)
 
 
+#: the turns of a panorama taken by rotating in place (``SensorSpec.panorama = rotate``)
+PANORAMA_TURNS = 12
+
+
 class SensorSpec(Frozen):
     """Per-robot pinhole RGB-D camera and panorama (defaults follow the paper's robots)."""
 
@@ -86,6 +90,10 @@ class SensorSpec(Frozen):
     rgb: bool = True
     panorama_views: int = Field(12, ge=4, le=36)
     panorama_rgb: bool = True
+    #: ``free``: a panoramic camera, the paper's robots (a panorama costs no ticks);
+    #: ``rotate``: a robot turns in place for one (``PANORAMA_TURNS`` 30-degree turns, a
+    #: tick each) and the panorama arrives when the turn is complete
+    panorama: Literal["free", "rotate"] = "free"
 
 
 class MapSpec(Frozen):

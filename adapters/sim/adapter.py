@@ -12,8 +12,17 @@ and one ``FrameObserved`` (at the new pose). Commands:
 * ``action``: runs the given primitive now and clears any path (manual override).
 * ``stop``: clears the path. ``panorama``: also capture a panorama this tick.
 
+With ``sensors.panorama = rotate`` (a robot without a panoramic camera) a panorama
+command starts a turn in place instead: the robot turns left ``PANORAMA_TURNS`` times,
+one 30-degree primitive per tick, and the ``PanoramaCaptured`` comes in the tick of the
+last turn (after its ``ActionExecuted``, at the pose it started from). A waypoint
+received meanwhile is followed once the turn is complete; a manual ``action`` cancels it
+(no panorama); a second panorama command during the turn changes nothing.
+
 A robot with no path emits ``ActionExecuted(action="stop", distance=0)``. Every event
-has ``source="sim"``, ``tick=tick`` and ``stamp_ns = tick * 0.5 s``. Output is a pure
+has ``source="sim"``, ``tick=tick`` and ``stamp_ns = tick * 0.5 s``. Robots block each
+other (``motion.forward``): a step into a teammate is not executed (``collided=True``,
+0 m), and robots move in mission order, each seeing the teammates' poses of this tick. Output is a pure
 function of the mission and the commands (no global RNG, no clocks).
 
 Frames are **oracle** frames, the paper's simulation setting: the mask holds the world's
@@ -46,7 +55,7 @@ from engine.events.types import (
     PanoramaCaptured,
     PanoramaView,
 )
-from engine.mission import Mission
+from engine.mission import PANORAMA_TURNS, Mission
 
 TICK_NS = 500_000_000
 
@@ -79,6 +88,8 @@ class _Robot:
     collider: Collider
     path: list[tuple[float, float]] = field(default_factory=list)
     final_yaw: float | None = None
+    #: turns left of a panorama taken by rotating in place (``sensors.panorama = rotate``)
+    rotating: int = 0
 
 
 class SimAdapter:
@@ -140,10 +151,22 @@ class SimAdapter:
                 if cmd.action is None:
                     raise ValueError("CommandIssued(kind='action') needs an action")
                 rb.path, rb.final_yaw = [], None
+                rb.rotating = 0
                 manual[rb.id] = cmd.action
+        rotate = self.mission.sensors.panorama == "rotate"
         out: list[Event] = []
         for rb in self.robots.values():
-            if rb.id in panorama:
+            if rotate:
+                if rb.id in panorama and rb.rotating == 0 and rb.id not in manual:
+                    rb.rotating = PANORAMA_TURNS
+                if rb.rotating > 0:
+                    rb.rotating -= 1
+                    out.append(self._step(rb, "turn_left", tick))
+                    if rb.rotating == 0:
+                        out.append(self._panorama(rb, tick))
+                    out.append(self._frame(rb, tick))
+                    continue
+            elif rb.id in panorama:
                 out.append(self._panorama(rb, tick))
             out.append(self._step(rb, manual.get(rb.id), tick))
             out.append(self._frame(rb, tick))
@@ -163,7 +186,12 @@ class SimAdapter:
             action, rb.path, rb.final_yaw = follow(rb.state, rb.path, rb.final_yaw)
         moved, collided = 0.0, False
         if action == "forward":
-            rb.state, moved, collided = forward(rb.collider, rb.state)
+            others = [
+                (o.state.x, o.state.y, rb.collider.radius + o.collider.radius)
+                for o in self.robots.values()
+                if o.id != rb.id
+            ]
+            rb.state, moved, collided = forward(rb.collider, rb.state, others=others)
         elif action in ("turn_left", "turn_right"):
             rb.state = turn(rb.state, action == "turn_left")
         return ActionExecuted(

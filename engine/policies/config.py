@@ -229,6 +229,10 @@ class PlanningConfig(Section):
     node_spacing_m: float = Field(2.0, gt=0.0, description="panorama when this far from every node")
     max_robots: int = Field(0, ge=0, description="0 = all robots; 1 = single-agent")
     require_known_free: bool = Field(True, description="never send a goal or path outside known free space")
+    teammate_clearance_m: float = Field(
+        0.5, ge=0.0, description="a path passing this close to a teammate's current pose is replanned around it (0 = off)"
+    )
+    teammate_horizon_m: float = Field(3.0, gt=0.0, description="... within this many metres of the robot along the path")
 
 
 class MappingConfig(Section):
@@ -353,6 +357,7 @@ ABSENT_IN_OLD_LOGS: dict[tuple[str, str], Any] = {
     ("target", "success_margin_m"): 0.0,
     ("target", "footprint_above_floor"): False,
     ("target", "seen_side_at_approach"): False,
+    ("planning", "teammate_clearance_m"): 0.0,
 }
 
 

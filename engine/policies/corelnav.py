@@ -41,7 +41,7 @@ from engine.events.types import (
 from engine.policies.base import Decision, model_request, stamp
 from engine.policies.conavgpt import KIND as PLANNER_KIND
 from engine.policies.conavgpt import planner_goals, planner_payload
-from engine.policies.config import PolicyConfig
+from engine.policies.config import PlanningConfig, PolicyConfig
 from engine.policies.exploration import (
     ExplorationPlan,
     plan_exploration,
@@ -95,6 +95,85 @@ def unsafe_reason(state: MissionState, cmd: CommandIssued) -> str | None:
     return None
 
 
+def _segment_gap(a: tuple[float, float], b: tuple[float, float], p: tuple[float, float]) -> float:
+    """Distance from ``p`` to the segment ``a``-``b``."""
+    dx, dy = b[0] - a[0], b[1] - a[1]
+    n2 = dx * dx + dy * dy
+    u = 0.0 if n2 <= 0.0 else min(max(((p[0] - a[0]) * dx + (p[1] - a[1]) * dy) / n2, 0.0), 1.0)
+    return math.hypot(a[0] + u * dx - p[0], a[1] + u * dy - p[1])
+
+
+def teammates_in_way(state: MissionState, cmd: CommandIssued, clearance_m: float, horizon_m: float) -> list[tuple[float, float]]:
+    """Teammates' current positions within ``clearance_m`` of the first ``horizon_m`` of a
+    waypoint command's path (from its robot's pose), unless one stands at the goal itself
+    (going round it cannot reach the goal; the robot waits behind it instead)."""
+    if clearance_m <= 0.0 or cmd.kind != "waypoint" or cmd.waypoint is None:
+        return []
+    try:
+        me = state.robot(cmd.robot)
+    except KeyError:
+        return []
+    others = [(r.pose.x, r.pose.y) for r in state.robots if r.id != me.id and r.status == "active"]
+    goal = (cmd.waypoint.x, cmd.waypoint.y)
+    if not others or any(math.hypot(goal[0] - o[0], goal[1] - o[1]) < clearance_m for o in others):
+        return []
+    pts = [(me.pose.x, me.pose.y), *cmd.path]
+    if len(pts) == 1 or pts[-1] != goal:
+        pts.append(goal)
+    hit: list[tuple[float, float]] = []
+    walked = 0.0
+    for a, b in zip(pts[:-1], pts[1:], strict=True):
+        length = math.hypot(b[0] - a[0], b[1] - a[1])
+        if walked + length > horizon_m:  # the part of this segment within the horizon
+            u = (horizon_m - walked) / length
+            b = (a[0] + u * (b[0] - a[0]), a[1] + u * (b[1] - a[1]))
+        hit += [o for o in others if o not in hit and _segment_gap(a, b, o) < clearance_m]
+        walked += length
+        if walked >= horizon_m:
+            break
+    return hit
+
+
+def detour(state: MissionState, cmd: CommandIssued, planning: PlanningConfig, cache: PlanCache) -> CommandIssued:
+    """``cmd`` with its path replanned around teammates that stand in its way.
+
+    The simulator (and real robots) do not let robots pass through each other, so a
+    path through a teammate's disc ends in a blocked step. Cells within
+    ``planning.teammate_clearance_m`` of each teammate in the way are taken out of the
+    traversable grid and A* runs again (``clearance_m``, then ``clearance_min_m``);
+    when there is no way round, the command is kept (the robot waits behind the
+    teammate, which moves on). Only teammates' *current* poses are used: the plan is
+    remade next replan, and a blocked step triggers the escape behaviour.
+    """
+    occ = state.occupancy
+    blockers = teammates_in_way(state, cmd, planning.teammate_clearance_m, planning.teammate_horizon_m)
+    if occ is None or not blockers or cmd.waypoint is None:
+        return cmd
+    me = state.robot(cmd.robot)
+    k = int(math.ceil(planning.teammate_clearance_m / occ.resolution))
+    off = np.arange(-k, k + 1)
+    dr, dc = np.meshgrid(off, off, indexing="ij")
+    disc = (dr**2 + dc**2) * occ.resolution**2 <= planning.teammate_clearance_m**2
+    clearances = (planning.clearance_m, planning.clearance_min_m) if planning.clearance_min_m < planning.clearance_m else (planning.clearance_m,)
+    for clearance in clearances:
+        trav = cache.traversable(occ, clearance).copy()
+        for ox, oy in blockers:
+            r0, c0 = occ.to_cell(ox, oy)
+            rr, cc = (r0 + dr)[disc], (c0 + dc)[disc]
+            ok = (rr >= 0) & (rr < trav.shape[0]) & (cc >= 0) & (cc < trav.shape[1])
+            trav[rr[ok], cc[ok]] = False
+        start = snap_to_traversable(trav, occ.to_cell(me.pose.x, me.pose.y), occ.resolution)
+        end = snap_to_traversable(trav, occ.to_cell(cmd.waypoint.x, cmd.waypoint.y), occ.resolution)
+        if start is None or end is None:
+            continue
+        found = astar(trav, start, end, occ.resolution)
+        if found is None:
+            continue
+        path = path_waypoints(occ, trav, np.asarray(found[0], dtype=np.int64))
+        return cmd.model_copy(update={"path": path})
+    return cmd
+
+
 def _safe(state: MissionState, e: Event) -> Event:
     """``e``, or a stop naming the reason when it is a waypoint outside known free space."""
     if isinstance(e, CommandIssued):
@@ -109,12 +188,15 @@ class _Emitter:
 
     Safety net: a waypoint command whose goal or path leaves known free space is never
     emitted; a stop naming the reason takes its place (``planning.require_known_free``).
+    Before that check a waypoint's path is taken round teammates in its way (``detour``).
     """
 
-    def __init__(self, state: MissionState, require_known_free: bool = True):
+    def __init__(self, state: MissionState, require_known_free: bool = True, planning: PlanningConfig | None = None):
         self._state = state
         self.out: list[Event] = []
         self.require_known_free = require_known_free
+        #: paths go round teammates in the way (``detour``); None: never
+        self.planning = planning
         #: traversability and distance fields shared by the stages of this call only
         self.cache = PlanCache()
 
@@ -126,6 +208,8 @@ class _Emitter:
     def emit(self, events: Sequence[Event], checked: bool = False) -> bool:
         asked = False
         for e in events:
+            if self.planning is not None and isinstance(e, CommandIssued) and not checked:
+                e = detour(self._state, e, self.planning, self.cache)
             if self.require_known_free and not checked:
                 e = _safe(self._state, e)
             e = stamp(self._state, e)
@@ -171,7 +255,7 @@ class CoRelNavPolicy:
 
     # ------------------------------------------------------------------ entry point
     def decide(self, state: MissionState) -> Decision:
-        em = _Emitter(state, self.config.planning.require_known_free)
+        em = _Emitter(state, self.config.planning.require_known_free, self.config.planning)
         if state.started and not state.ended:
             self._stages(em, state.last_round)
         return Decision(tuple(em.out), em.state)
@@ -432,13 +516,18 @@ class CoRelNavPolicy:
 
     def _panoramas(self, em: _Emitter) -> None:
         """A panorama (a topology node) when a robot is ``node_spacing_m`` from every node,
-        or when it reached a complementary viewpoint (a new node is the new evidence)."""
+        or when it reached a complementary viewpoint (a new node is the new evidence).
+
+        A robot that turns in place for a panorama (``state.panorama_ticks``) waits that
+        much longer between panoramas, so it is never asked for one while a turn is
+        under way (the simulator would ignore it; a robot might restart the turn).
+        """
         s = em.state
         spacing = self.config.planning.node_spacing_m
         reached = self.config.exploration.goal_reached_m
         cmds: list[Event] = []
         for r in self._active(s):
-            if r.last_panorama_tick >= 0 and s.tick - r.last_panorama_tick < 2:
+            if r.last_panorama_tick >= 0 and s.tick - r.last_panorama_tick < 2 + s.panorama_ticks:
                 continue
             far = all(n.pose.distance(r.pose) > spacing for n in s.topology.nodes)
             at_view = (

@@ -12,6 +12,7 @@ from typing import Any
 
 from engine.events.base import CameraIntrinsics, Pose
 from engine.events.types import MissionEnded, MissionStarted, TaskSpec
+from engine.mission import PANORAMA_TURNS
 from engine.reducers.rules import rules_from_policy
 from engine.reducers.state import MissionState, OccupancyMap, RobotState
 
@@ -48,6 +49,7 @@ def on_mission_started(state: MissionState, e: MissionStarted) -> MissionState:
         instruction=str(m.get("instruction", "")),
         mission_tasks=tuple(TaskSpec.model_validate(t) for t in m.get("tasks", ())),
         budget_ticks=int(m.get("budget_ticks", 600)),
+        panorama_ticks=PANORAMA_TURNS if sensors.get("panorama") == "rotate" else 0,
         embedder=str((m.get("models") or {}).get("embedder", "minilm")),
         robots=tuple(robots),
         occupancy=OccupancyMap.empty(ox, oy, size, res),

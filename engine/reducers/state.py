@@ -363,6 +363,9 @@ class MissionState:
     instruction: str = ""
     mission_tasks: tuple[TaskSpec, ...] = ()
     budget_ticks: int = 0
+    #: ticks a panorama takes after it is asked for: 0 with a panoramic camera
+    #: (``sensors.panorama = free``), ``PANORAMA_TURNS`` when the robot turns in place
+    panorama_ticks: int = 0
     #: the text embedder named in the mission: part of every embedding request, so that
     #: answers of one model are never served for another
     embedder: str = "minilm"
