@@ -1,7 +1,10 @@
-"""Episodes per hour for `corelnav` on the mixed suite (600-tick budget), local pool.
+"""Episodes per hour for `corelnav` on a suite (the mixed one by default), local pool.
 
-Usage: python benchmarks/throughput.py [EPISODES] [WORKERS] [EMBEDDER]
-Target (issue 6): at least 300 episodes per hour on this 2-core machine.
+Usage: python benchmarks/throughput.py [EPISODES] [WORKERS] [EMBEDDER] [SUITE]
+Target (issue 6): at least 300 episodes per hour on this 2-core machine, for the mixed
+suite. Each episode runs under its mission's budget (600 ticks; 900 in the large
+suites, issue 13, whose rate is reported beside the small suites', not against the
+target).
 Only completed episodes count (a failed one is quick and would flatter the rate); how
 many failed is printed beside. Prints its figures as JSON last.
 """
@@ -37,11 +40,12 @@ def main() -> None:
     episodes = int(sys.argv[1]) if len(sys.argv) > 1 else 6
     workers = int(sys.argv[2]) if len(sys.argv) > 2 else (os.cpu_count() or 1)
     embedder = sys.argv[3] if len(sys.argv) > 3 else "minilm"
+    suite = sys.argv[4] if len(sys.argv) > 4 else "mixed"
     with tempfile.TemporaryDirectory() as tmp:
         db = f"sqlite:///{tmp}/r.db"
         t0 = time.perf_counter()
-        run_bench(suite="mixed", methods=["corelnav"], episodes=episodes, seed=0, workers=workers, executor="local",
-                  scheduler=None, db=db, logs_dir=f"{tmp}/logs", sizes=[None], ticks=600, embedder=embedder, overrides={},
+        run_bench(suite=suite, methods=["corelnav"], episodes=episodes, seed=0, workers=workers, executor="local",
+                  scheduler=None, db=db, logs_dir=f"{tmp}/logs", sizes=[None], ticks=None, embedder=embedder, overrides={},
                   json_path=None, md_path=None)
         wall = time.perf_counter() - t0
         rows = store.load_episodes(store.open_store(db))
@@ -51,7 +55,7 @@ def main() -> None:
         print(f"{fig['failed']} of {len(rows)} episodes failed (not counted): {first[0] if first else 'no error recorded'}", file=sys.stderr)
     print(json.dumps({
         "benchmark": "throughput",
-        "suite": "mixed",
+        "suite": suite,
         "method": "corelnav",
         "embedder": embedder,
         "workers": workers,

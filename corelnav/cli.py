@@ -742,19 +742,40 @@ def diff(log_a: str, log_b: str, as_json: bool) -> None:
 @click.option("--robots", type=click.IntRange(1, 4), default=None, help="Team size, 1 to 4 (default: the suite's).")
 @click.option("--embedder", type=click.Choice(choices.EMBEDDERS), default=None,
               help="Text embedder of the missions (default minilm; hash needs no extra).")
-@click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False), help="Directory for the mission files.")
-def episodes(suite: str, n: int, seed: int, robots: int | None, embedder: str | None, out_dir: str) -> None:
-    """Write N generated mission files of a suite to a directory."""
+@click.option("--out", "out_dir", default=None, type=click.Path(file_okay=False), help="Directory for the mission files.")
+@click.option("--stats", is_flag=True,
+              help="Print how hard the episodes are (house sizes, geodesic distances, goals) and, from the results store, "
+                   "each method's SR and mean ticks used on them and the SR spread between methods.")
+@click.option("--db", default=None, help="Results store read by --stats (default sqlite:///runs/results.db).")
+def episodes(suite: str, n: int, seed: int, robots: int | None, embedder: str | None, out_dir: str | None, stats: bool,
+             db: str | None) -> None:
+    """Write N generated mission files of a suite to a directory, or report how hard they are (--stats)."""
     from adapters.sim.episodes import generate_suite
     from engine.mission import save_mission
 
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    for m in generate_suite(suite, n, seed, n_robots=robots):
-        if embedder is not None:
-            m = m.model_copy(update={"models": m.models.model_copy(update={"embedder": embedder})})
-        save_mission(m, out / f"{m.name}.json")
-    click.echo(f"wrote {n} {suite} missions to {out}")
+    if out_dir is None and not stats:
+        raise UserError("episodes: give --out DIRECTORY for the mission files, or --stats for the difficulty report")
+    missions = generate_suite(suite, n, seed, n_robots=robots)
+    if out_dir is not None:
+        out = Path(out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        for m in missions:
+            if embedder is not None:
+                m = m.model_copy(update={"models": m.models.model_copy(update={"embedder": embedder})})
+            save_mission(m, out / f"{m.name}.json")
+        click.echo(f"wrote {n} {suite} missions to {out}")
+    if stats:
+        from corelnav.bench import difficulty
+        from corelnav.bench.runner import code_version
+        from corelnav.bench.store import load_episodes, open_store, parse_url
+
+        url = db if db is not None else "sqlite:///runs/results.db"
+        path = parse_url(url).database if parse_url(url).drivername.startswith("sqlite") else None
+        stored: list[dict[str, object]] = []
+        if path is None or Path(path).exists():
+            stored = load_episodes(open_store(url, create=False), suite)
+        team = [e for e in stored if robots is None or int(str(e["n_robots"])) == robots]
+        click.echo(difficulty.to_markdown(difficulty.suite_stats(missions), difficulty.method_stats(difficulty.latest(team, seed, n, code_version()))), nl=False)
 
 
 # --------------------------------------------------------------------------- bench / report
