@@ -61,6 +61,9 @@ class ShortlistConfig(Section):
     bonus_min_angle_deg: float = Field(60.0, ge=0.0, description="B: bearing differs this much from observed sectors")
     view_min_m: float = Field(0.8, ge=0.0, description="complementary viewpoints of UNCERTAIN targets: at least this far from the target")
     view_max_m: float = Field(2.0, ge=0.0, description="complementary viewpoints: at most this far (0 = no viewpoints, frontiers only)")
+    view_stranded: bool = Field(
+        True, description="a verified target no robot could be assigned to (no approach pose on the map yet) gets viewpoints and B = 1 too"
+    )
 
 
 class JointConfig(Section):
@@ -358,6 +361,7 @@ ABSENT_IN_OLD_LOGS: dict[tuple[str, str], Any] = {
     ("target", "footprint_above_floor"): False,
     ("target", "seen_side_at_approach"): False,
     ("planning", "teammate_clearance_m"): 0.0,
+    ("shortlist", "view_stranded"): False,
 }
 
 

@@ -157,10 +157,26 @@ def extract_frontiers(
     return tuple(out)
 
 
+def stranded_targets(state: MissionState, cfg: ShortlistConfig) -> list[int]:
+    """Instances of *verified* tasks no robot holds (``cfg.view_stranded``).
+
+    Exploration runs after the targets stage has assigned every verified task it could
+    (Hungarian, ``engine.policies.targets``), so a task still verified here had no
+    reachable approach pose: the floor around its target is not yet known free (it
+    was seen from across a room, and the robots' exploration goals lead elsewhere: in
+    a large home they may never come back). Such a target is looked at like an
+    UNCERTAIN one, from any bearing, until the map offers an approach.
+    """
+    if not cfg.view_stranded:
+        return []
+    return [t.instance for t in state.tasks if t.status == "verified" and t.instance is not None and t.instance in state.instances]
+
+
 def view_points(
     state: MissionState, trav: np.ndarray, cfg: ShortlistConfig, visited: Sequence[tuple[float, float]], first_id: int
 ) -> tuple[Frontier, ...]:
-    """Complementary viewpoints for the UNCERTAIN hypotheses of open tasks (Sec. III-E).
+    """Complementary viewpoints for the UNCERTAIN hypotheses of open tasks (Sec. III-E),
+    and for verified targets no robot could be sent to (:func:`stranded_targets`).
 
     UNCERTAIN "preserves the hypothesis and triggers complementary re-observation": for
     each such target, traversable cells at ``view_min_m..view_max_m`` from its centre,
@@ -178,6 +194,7 @@ def view_points(
     blocked = occ.grid == OCCUPIED
     out: list[Frontier] = []
     seen_cells: set[Cell] = set()
+    targets: list[tuple[int, list[float]]] = []
     for h in sorted(state.hypotheses, key=lambda h: h.key):
         if h.status != "uncertain" or h.task not in open_tasks or h.target_id not in state.instances:
             continue
@@ -187,6 +204,10 @@ def view_points(
             if 0 <= node_id < len(state.topology.nodes):
                 p = state.topology.nodes[node_id].pose
                 bearings.append(math.atan2(p.y - ty, p.x - tx))
+        targets.append((h.target_id, bearings))
+    targets += [(i, []) for i in stranded_targets(state, cfg)]
+    for target_id, bearings in targets:
+        tx, ty = instance_xy(state, target_id)
         tr, tc = occ.to_cell(tx, ty)
         k = int(math.ceil(cfg.view_max_m / occ.resolution))
         ra, rb = max(0, tr - k), min(occ.shape[0], tr + k + 1)

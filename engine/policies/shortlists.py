@@ -36,7 +36,13 @@ import numpy as np
 
 from engine.policies.config import PolicyConfig, ShortlistConfig
 from engine.policies.field import compatibility, field_at, instance_xy
-from engine.policies.frontiers import Frontier, cover_points, extract_frontiers, view_points
+from engine.policies.frontiers import (
+    Frontier,
+    cover_points,
+    extract_frontiers,
+    stranded_targets,
+    view_points,
+)
 from engine.policies.planning import (
     Cell,
     Graph,
@@ -212,9 +218,18 @@ def directional_prior(node: tuple[float, float, dict[int, tuple[int, ...]]] | No
 
 
 def view_bonus(state: MissionState, task: str, frontiers: Sequence[Frontier], cfg: ShortlistConfig) -> np.ndarray:
-    """``B^tau(f)`` for each frontier: 1 for a missing view of an UNCERTAIN target of ``task``."""
+    """``B^tau(f)`` for each frontier: 1 for a missing view of an UNCERTAIN target of ``task``,
+    and for any goal near a verified target of ``task`` that no robot could be sent to
+    (``frontiers.stranded_targets``: the map around it is still unknown)."""
     out = np.zeros(len(frontiers))
     min_ang = math.radians(cfg.bonus_min_angle_deg)
+    stranded = set(stranded_targets(state, cfg))
+    for t in state.tasks:
+        if t.spec.id == task and t.instance in stranded:
+            tx, ty = instance_xy(state, int(t.instance))
+            for k, f in enumerate(frontiers):
+                if math.hypot(f.xy[0] - tx, f.xy[1] - ty) <= cfg.bonus_radius_m:
+                    out[k] = 1.0
     for h in state.hypotheses:
         if h.task != task or h.status != "uncertain" or h.target_id not in state.instances:
             continue
