@@ -49,25 +49,40 @@ from engine.policies.exploration import (
     planning_robots,
 )
 from engine.policies.field import field_texts
-from engine.policies.planning import PlanCache, astar, path_waypoints, snap_to_traversable
+from engine.policies.planning import (
+    PlanCache,
+    astar,
+    build_graph,
+    fields_from,
+    path_waypoints,
+    snap_to_traversable,
+)
 from engine.policies.shortlists import build_context, shortlist_logs
 from engine.policies.targets import arrivals, assign_targets, final_steps, reapproach
 from engine.policies.verification import verification_step
 from engine.reducers import reduce
 from engine.reducers.state import FREE, OCCUPIED, UNKNOWN, MissionState, OccupancyMap, RobotState
 
+#: giving way to a teammate (``yield_to``): how far by path at most, margin past the clearance
+YIELD_RADIUS_M = 2.0
+YIELD_MARGIN_M = 0.2
 #: backing off after a collision: distance, how long at most, obstacle window
 ESCAPE_M = 0.3
 ESCAPE_TICKS = 6
 ESCAPE_WINDOW_M = 0.6
+#: the robots' disc radius (``RobotSpec.radius``'s default): two of them is the closest robots come
+ROBOT_RADIUS_M = 0.18
 EMBED_BATCH = 64
 #: an instruction whose parse failed in transport is asked again, this many times in all
 #: (with the default four rounds: attempts in rounds 0-2 of one tick, registration in 3)
 PARSE_ATTEMPTS = 3
 
 
-def _free_run(occ: OccupancyMap, blocked: np.ndarray, x: float, y: float, yaw: float) -> float:
-    """Metres from (x, y) along ``yaw`` before a 0.36 m wide corridor meets an occupied cell."""
+def _free_run(
+    occ: OccupancyMap, blocked: np.ndarray, x: float, y: float, yaw: float, mates: Sequence[tuple[float, float]] = (), mate_gap: float = 0.0
+) -> float:
+    """Metres from (x, y) along ``yaw`` before a 0.36 m wide corridor meets an occupied cell
+    (or comes within ``mate_gap`` of a teammate at ``mates``)."""
     c, sn = math.cos(yaw), math.sin(yaw)
     step = occ.resolution / 2.0
     n = int(math.ceil(ESCAPE_WINDOW_M / step))
@@ -77,6 +92,8 @@ def _free_run(occ: OccupancyMap, blocked: np.ndarray, x: float, y: float, yaw: f
             px, py = x + d * c - off * sn, y + d * sn + off * c
             rr, cc = occ.to_cell(px, py)
             if not occ.inside(rr, cc) or blocked[rr, cc]:
+                return d - step
+            if any(math.hypot(px - mx, py - my) < mate_gap for mx, my in mates):
                 return d - step
     return ESCAPE_WINDOW_M
 
@@ -103,35 +120,106 @@ def _segment_gap(a: tuple[float, float], b: tuple[float, float], p: tuple[float,
     return math.hypot(a[0] + u * dx - p[0], a[1] + u * dy - p[1])
 
 
-def teammates_in_way(state: MissionState, cmd: CommandIssued, clearance_m: float, horizon_m: float) -> list[tuple[float, float]]:
-    """Teammates' current positions within ``clearance_m`` of the first ``horizon_m`` of a
-    waypoint command's path (from its robot's pose), unless one stands at the goal itself
-    (going round it cannot reach the goal; the robot waits behind it instead)."""
-    if clearance_m <= 0.0 or cmd.kind != "waypoint" or cmd.waypoint is None:
+def teammates_in_way(state: MissionState, cmd: CommandIssued, clearance_m: float, horizon_m: float) -> list[RobotState]:
+    """Teammates whose current position is within ``clearance_m`` of the first ``horizon_m``
+    of a waypoint command's path (from its robot's pose), unless one stands at the goal
+    itself (going round it cannot reach the goal; the robot waits behind it instead).
+    Escape moves (``purpose = escape``, a few decimetres, their heading already chosen
+    clear of teammates) are not looked at."""
+    if clearance_m <= 0.0 or cmd.kind != "waypoint" or cmd.waypoint is None or cmd.purpose == "escape":
         return []
     try:
         me = state.robot(cmd.robot)
     except KeyError:
         return []
-    others = [(r.pose.x, r.pose.y) for r in state.robots if r.id != me.id and r.status == "active"]
+    others = [r for r in state.robots if r.id != me.id and r.status == "active"]
     goal = (cmd.waypoint.x, cmd.waypoint.y)
-    if not others or any(math.hypot(goal[0] - o[0], goal[1] - o[1]) < clearance_m for o in others):
+    if not others or any(math.hypot(goal[0] - o.pose.x, goal[1] - o.pose.y) < clearance_m for o in others):
         return []
     pts = [(me.pose.x, me.pose.y), *cmd.path]
     if len(pts) == 1 or pts[-1] != goal:
         pts.append(goal)
-    hit: list[tuple[float, float]] = []
+    hit: list[RobotState] = []
     walked = 0.0
     for a, b in zip(pts[:-1], pts[1:], strict=True):
         length = math.hypot(b[0] - a[0], b[1] - a[1])
         if walked + length > horizon_m:  # the part of this segment within the horizon
             u = (horizon_m - walked) / length
             b = (a[0] + u * (b[0] - a[0]), a[1] + u * (b[1] - a[1]))
-        hit += [o for o in others if o not in hit and _segment_gap(a, b, o) < clearance_m]
+        hit += [o for o in others if o not in hit and _segment_gap(a, b, (o.pose.x, o.pose.y)) < clearance_m]
         walked += length
         if walked >= horizon_m:
             break
     return hit
+
+
+def _without_discs(trav: np.ndarray, occ: OccupancyMap, centres: Sequence[tuple[float, float]], radius_m: float) -> np.ndarray:
+    """A copy of ``trav`` with the cells within ``radius_m`` of each centre taken out."""
+    out = trav.copy()
+    k = int(math.ceil(radius_m / occ.resolution))
+    off = np.arange(-k, k + 1)
+    dr, dc = np.meshgrid(off, off, indexing="ij")
+    disc = (dr**2 + dc**2) * occ.resolution**2 <= radius_m**2
+    for x, y in centres:
+        r0, c0 = occ.to_cell(x, y)
+        rr, cc = (r0 + dr)[disc], (c0 + dc)[disc]
+        ok = (rr >= 0) & (rr < out.shape[0]) & (cc >= 0) & (cc < out.shape[1])
+        out[rr[ok], cc[ok]] = False
+    return out
+
+
+def yield_to(state: MissionState, cmd: CommandIssued, ahead: Sequence[RobotState], planning: PlanningConfig, cache: PlanCache) -> CommandIssued | None:
+    """A step aside for ``cmd``'s robot, off the way of teammates that go first.
+
+    Two robots that meet in a doorway cannot pass, and each waiting behind the other
+    would wait for ever. The robot with the higher index gives way: it goes to the
+    nearest reachable cell (within ``YIELD_RADIUS_M`` by path) that keeps
+    ``teammate_clearance_m + YIELD_MARGIN_M`` from each of ``ahead`` and from its
+    remaining path and goal, as an ``escape`` move (it replans once there, or after
+    ``ESCAPE_TICKS``). ``None`` when there is no such cell.
+    """
+    occ = state.occupancy
+    if occ is None:
+        return None
+    me = state.robot(cmd.robot)
+    keep = planning.teammate_clearance_m + YIELD_MARGIN_M
+    trav = _without_discs(cache.traversable(occ, planning.clearance_m), occ, [(o.pose.x, o.pose.y) for o in ahead], planning.teammate_clearance_m)
+    start = snap_to_traversable(trav, occ.to_cell(me.pose.x, me.pose.y), occ.resolution)
+    graph = build_graph(trav, occ.resolution) if start is not None else None
+    if start is None or graph is None:
+        return None
+    dist, _pred = fields_from(graph, [start], limit=YIELD_RADIUS_M)
+    near = np.nonzero(np.isfinite(dist[0]))[0]
+    if not near.size:
+        return None
+    flat = graph.full_idx[near]
+    xs = occ.origin_x + (flat % occ.shape[1] + 0.5) * occ.resolution
+    ys = occ.origin_y + (flat // occ.shape[1] + 0.5) * occ.resolution
+    ok = np.ones(near.size, dtype=bool)
+    for o in ahead:
+        pts = [(o.pose.x, o.pose.y), *o.path, *(((o.goal.x, o.goal.y),) if o.goal is not None else ())]
+        for a, b in zip(pts, pts[1:] or pts, strict=False):
+            ok &= _segment_gaps(a, b, xs, ys) >= keep
+    if not ok.any():
+        return None
+    order = np.lexsort((flat[ok], dist[0][near][ok]))
+    cell = (int(flat[ok][order[0]] // occ.shape[1]), int(flat[ok][order[0]] % occ.shape[1]))
+    found = astar(trav, start, cell, occ.resolution)
+    if found is None:  # pragma: no cover - the cell came from the same graph
+        return None
+    x, y = occ.to_xy(*cell)
+    path = path_waypoints(occ, trav, np.asarray(found[0], dtype=np.int64)) or ((x, y),)
+    names = ", ".join(o.id for o in ahead)
+    return CommandIssued(robot=me.id, kind="waypoint", waypoint=Waypoint(x=round(x, 4), y=round(y, 4)), path=path, purpose="escape",
+                         task=cmd.task, note=f"giving way to {names}")
+
+
+def _segment_gaps(a: tuple[float, float], b: tuple[float, float], xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
+    """Distances from points (xs, ys) to the segment ``a``-``b`` (vectorized ``_segment_gap``)."""
+    dx, dy = b[0] - a[0], b[1] - a[1]
+    n2 = dx * dx + dy * dy
+    u = np.zeros_like(xs) if n2 <= 0.0 else np.clip(((xs - a[0]) * dx + (ys - a[1]) * dy) / n2, 0.0, 1.0)
+    return np.asarray(np.hypot(a[0] + u * dx - xs, a[1] + u * dy - ys))
 
 
 def detour(state: MissionState, cmd: CommandIssued, planning: PlanningConfig, cache: PlanCache) -> CommandIssued:
@@ -140,28 +228,21 @@ def detour(state: MissionState, cmd: CommandIssued, planning: PlanningConfig, ca
     The simulator (and real robots) do not let robots pass through each other, so a
     path through a teammate's disc ends in a blocked step. Cells within
     ``planning.teammate_clearance_m`` of each teammate in the way are taken out of the
-    traversable grid and A* runs again (``clearance_m``, then ``clearance_min_m``);
-    when there is no way round, the command is kept (the robot waits behind the
-    teammate, which moves on). Only teammates' *current* poses are used: the plan is
-    remade next replan, and a blocked step triggers the escape behaviour.
+    traversable grid and A* runs again (``clearance_m``, then ``clearance_min_m``).
+    When there is no way round (a doorway), the robot with the higher index gives way
+    (:func:`yield_to`) and the other keeps its command (it waits behind, or pushes on
+    once its teammate stepped aside). Only teammates' *current* poses are used: the
+    plan is remade at the next replan, and a blocked step triggers the escape move.
     """
     occ = state.occupancy
     blockers = teammates_in_way(state, cmd, planning.teammate_clearance_m, planning.teammate_horizon_m)
     if occ is None or not blockers or cmd.waypoint is None:
         return cmd
     me = state.robot(cmd.robot)
-    k = int(math.ceil(planning.teammate_clearance_m / occ.resolution))
-    off = np.arange(-k, k + 1)
-    dr, dc = np.meshgrid(off, off, indexing="ij")
-    disc = (dr**2 + dc**2) * occ.resolution**2 <= planning.teammate_clearance_m**2
+    centres = [(o.pose.x, o.pose.y) for o in blockers]
     clearances = (planning.clearance_m, planning.clearance_min_m) if planning.clearance_min_m < planning.clearance_m else (planning.clearance_m,)
     for clearance in clearances:
-        trav = cache.traversable(occ, clearance).copy()
-        for ox, oy in blockers:
-            r0, c0 = occ.to_cell(ox, oy)
-            rr, cc = (r0 + dr)[disc], (c0 + dc)[disc]
-            ok = (rr >= 0) & (rr < trav.shape[0]) & (cc >= 0) & (cc < trav.shape[1])
-            trav[rr[ok], cc[ok]] = False
+        trav = _without_discs(cache.traversable(occ, clearance), occ, centres, planning.teammate_clearance_m)
         start = snap_to_traversable(trav, occ.to_cell(me.pose.x, me.pose.y), occ.resolution)
         end = snap_to_traversable(trav, occ.to_cell(cmd.waypoint.x, cmd.waypoint.y), occ.resolution)
         if start is None or end is None:
@@ -171,6 +252,11 @@ def detour(state: MissionState, cmd: CommandIssued, planning: PlanningConfig, ca
             continue
         path = path_waypoints(occ, trav, np.asarray(found[0], dtype=np.int64))
         return cmd.model_copy(update={"path": path})
+    ahead = [o for o in blockers if o.index < me.index]
+    if ahead:
+        step_aside = yield_to(state, cmd, ahead, planning, cache)
+        if step_aside is not None:
+            return step_aside
     return cmd
 
 
@@ -495,16 +581,19 @@ class CoRelNavPolicy:
             return
         cmds: list[Event] = []
         blocked = occ.grid == OCCUPIED
+        # a teammate is an obstacle to back away from too (robots block each other)
+        gap = 2 * ROBOT_RADIUS_M + 0.05 if self.config.planning.teammate_clearance_m > 0.0 else 0.0
         for r in self._active(s):
             if r.bumps < 1 or (self._escaping(s, r) and r.bumps < 2):
                 continue
+            mates = [(o.pose.x, o.pose.y) for o in s.robots if o.id != r.id and o.status == "active"] if gap > 0.0 else []
             best: tuple[float, int, float] | None = None
             for k in range(12):
                 turn = (k + 1) // 2 * (1 if k % 2 else -1)  # 0, +1, -1, +2, -2, ... (30-degree turns)
                 yaw = r.pose.yaw + math.radians(30.0 * turn)
                 if r.bumps >= 2 and turn == 0:
                     continue  # the heading that keeps colliding
-                free = _free_run(occ, blocked, r.pose.x, r.pose.y, yaw)
+                free = _free_run(occ, blocked, r.pose.x, r.pose.y, yaw, mates, gap)
                 key = (-round(min(free, ESCAPE_WINDOW_M), 3), abs(turn), yaw)
                 if best is None or key < (best[0], best[1], best[2]):
                     best = key
