@@ -767,14 +767,12 @@ def episodes(suite: str, n: int, seed: int, robots: int | None, embedder: str | 
     if stats:
         from corelnav.bench import difficulty
         from corelnav.bench.runner import code_version
-        from corelnav.bench.store import load_episodes, open_store, parse_url
+        from corelnav.bench.store import load_episodes, open_store, parse_url, sqlite_path
 
         url = db if db is not None else "sqlite:///runs/results.db"
-        path = parse_url(url).database if parse_url(url).drivername.startswith("sqlite") else None
-        stored: list[dict[str, object]] = []
-        if path is None or Path(path).exists():
-            stored = load_episodes(open_store(url, create=False), suite)
-        team = [e for e in stored if robots is None or int(str(e["n_robots"])) == robots]
+        path = sqlite_path(parse_url(url))
+        stored = load_episodes(open_store(url, create=False), suite) if path is None or path.exists() else []
+        team = [e for e in stored if robots is None or int(e["n_robots"]) == robots]
         click.echo(difficulty.to_markdown(difficulty.suite_stats(missions), difficulty.method_stats(difficulty.latest(team, seed, n, code_version()))), nl=False)
 
 

@@ -205,7 +205,8 @@ def parse_url(url: str | None) -> URL:
     return u
 
 
-def _sqlite_path(u: URL) -> Path | None:
+def sqlite_path(u: URL) -> Path | None:
+    """The file of a SQLite URL (None for another database or an in-memory one)."""
     if u.get_backend_name() != "sqlite" or not u.database or u.database == ":memory:" or u.database.startswith("file:"):
         return None
     return Path(u.database)
@@ -260,7 +261,7 @@ def open_store(url: str | None, create: bool = True) -> Engine:
     """
     u = parse_url(url)
     shown = display_url(u)
-    path = _sqlite_path(u)
+    path = sqlite_path(u)
     if path is not None and not create and not path.is_file():
         raise StoreError(f"--db {shown}: no results store there (no file {path}); run corelnav bench with this --db first")
     if path is not None and create:
