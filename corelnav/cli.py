@@ -18,6 +18,7 @@ from typing import TYPE_CHECKING, Any
 import click
 
 from corelnav import choices
+from corelnav.endings import ended_line
 from corelnav.errors import CheckFailed, Group, UserError, interruptible
 from corelnav.extras import require
 from corelnav.viz.live import ViewTarget, view_option, watch
@@ -277,9 +278,10 @@ def run(mission_path: str, out: str | None, seed: int | None, preset: str, sets:
                              listeners=viewer.listeners, on_tick=viewer.on_tick, inputs=[mission_path])
     score = result.outcome.get("score") or {}
     if as_json:
-        click.echo(json.dumps({"log": out_path, "digest": result.digest, "ticks": result.ticks, "reason": result.reason, "outcome": result.outcome}, sort_keys=True))
+        click.echo(json.dumps({"log": out_path, "digest": result.digest, "ticks": result.ticks + 1, "last_tick": result.ticks,
+                               "reason": result.reason, "outcome": result.outcome}, sort_keys=True))
     else:
-        click.echo(f"mission {mission.name}: {result.reason} after {result.ticks} ticks ({result.events} events)")
+        click.echo(f"mission {mission.name}: {ended_line(result.reason, result.ticks, result.events)}")
         _print_outcome(result.outcome)
         click.echo(f"log: {out_path}")
         click.echo(f"digest: {result.digest}")
@@ -339,7 +341,8 @@ def log_summary(path: str, instances: bool = False, rescore: bool = False) -> di
         "seed": start.seed,
         "engine_version": start.engine_version,
         "events": len(events),
-        "ticks": max(e.tick for e in events),
+        "ticks": max(e.tick for e in events) + 1,  # ticks 0..last
+        "last_tick": max(e.tick for e in events),
         "digest": log_digest(events),
         "ended": end.reason if end is not None else None,
         "outcome": outcome,
@@ -694,7 +697,7 @@ def whatif(log: str, from_tick: int, preset: str | None, sets: tuple[str, ...], 
                                "parent_outcome": outcome_of(events), "first_difference": diff.to_dict() if diff else None,
                                "served_from_log": gateway.served_from_log, "model_calls": gateway.calls}, sort_keys=True, default=str))
         return
-    click.echo(f"fork of {log} at tick {from_tick} with policy {policy.preset}: {result.reason} after {result.ticks} ticks")
+    click.echo(f"fork of {log} at tick {from_tick} with policy {policy.preset}: {ended_line(result.reason, result.ticks, result.events)}")
     _side_by_side("parent", outcome_of(events), "fork", result.outcome)
     _print_difference(diff)
     click.echo(f"  model answers: {gateway.served_from_log} from the parent log, {gateway.calls} new calls")

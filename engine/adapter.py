@@ -37,6 +37,15 @@ class Adapter(Protocol):
 
 
 @runtime_checkable
+class Recording(Protocol):
+    """Adapters that serve a recording (a ROS bag) know its last tick: the mission ends
+    there with reason ``input_ended``, not ``budget``."""
+
+    @property
+    def last_tick(self) -> int: ...
+
+
+@runtime_checkable
 class Scorer(Protocol):
     """Adapters that know the ground truth score a run from its events (and the final state).
 

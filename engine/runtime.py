@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from engine.adapter import Adapter, Scorer
+from engine.adapter import Adapter, Recording, Scorer
 from engine.events.base import Event
 from engine.events.log import LogWriter
 from engine.events.types import (
@@ -313,6 +313,9 @@ def run_loop(
             error = parse_failure(rec.state)
             if error is not None:
                 reason = "fault"
+                break
+            if isinstance(adapter, Recording) and tick >= adapter.last_tick:
+                reason = "input_ended"
                 break
             if tick + 1 >= budget:
                 reason = "budget"

@@ -121,7 +121,7 @@ def render(
     W, H = cam.width, cam.height
     h = float(cam.height_m)
     far = float(cam.depth_max_m)
-    a = (np.arange(W, dtype=np.float64) + 0.5 - cam.cx) / cam.fx
+    a = (np.arange(W, dtype=np.float64) - cam.cx) / cam.fx
     c, s = math.cos(yaw), math.sin(yaw)
     dx = c + a * s
     dy = s - a * c
@@ -136,7 +136,7 @@ def render(
     limit = np.minimum(t_wall, far)
     # objects crossed before the first wall and within range, K nearest per column
     n_obj = scene.obj_rect.shape[0]
-    b = ((np.arange(H, dtype=np.float64) + 0.5 - cam.cy) / cam.fy).astype(np.float32)
+    b = ((np.arange(H, dtype=np.float64) - cam.cy) / cam.fy).astype(np.float32)
     b_safe = np.where(b == 0, np.float32(1e-12), b)
     inf32 = np.float32(np.inf)
     # floor / ceiling per row

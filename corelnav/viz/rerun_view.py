@@ -99,8 +99,11 @@ def camera_mount(cam: CameraIntrinsics) -> tuple[list[float], list[list[float]]]
     """Translation and rotation (row-major 3x3) of the camera's RDF axes in the robot frame."""
     c, s = math.cos(cam.pitch), math.sin(cam.pitch)
     pitch = ((c, 0.0, s), (0.0, 1.0, 0.0), (-s, 0.0, c))
-    rot = [[sum(pitch[i][k] * RDF_TO_FLU[k][j] for k in range(3)) for j in range(3)] for i in range(3)]
-    return [0.0, 0.0, float(cam.height_m)], rot
+    cy, sy = math.cos(cam.yaw), math.sin(cam.yaw)
+    yaw = ((cy, -sy, 0.0), (sy, cy, 0.0), (0.0, 0.0, 1.0))
+    turn = [[sum(yaw[i][k] * pitch[k][j] for k in range(3)) for j in range(3)] for i in range(3)]
+    rot = [[sum(turn[i][k] * RDF_TO_FLU[k][j] for k in range(3)) for j in range(3)] for i in range(3)]
+    return [float(cam.forward_m), float(cam.left_m), float(cam.height_m)], rot
 
 
 def robot_transform(rr: Any, pose: Pose) -> Any:
@@ -109,11 +112,15 @@ def robot_transform(rr: Any, pose: Pose) -> Any:
 
 
 def camera_archetypes(rr: Any, cam: CameraIntrinsics) -> list[Any]:
-    """Mount transform and pinhole of ``world/robots/<id>/camera`` for a frame's intrinsics."""
+    """Mount transform and pinhole of ``world/robots/<id>/camera`` for a frame's intrinsics.
+
+    Rerun's image coordinates put a pixel's centre at ``u + 0.5``; ours (ROS/OpenCV) at
+    ``u``: the principal point moves by half a pixel.
+    """
     t, rot = camera_mount(cam)
     return [
         rr.Transform3D(translation=t, mat3x3=rot),
-        rr.Pinhole(focal_length=[cam.fx, cam.fy], principal_point=[cam.cx, cam.cy], width=cam.width, height=cam.height,
+        rr.Pinhole(focal_length=[cam.fx, cam.fy], principal_point=[cam.cx + 0.5, cam.cy + 0.5], width=cam.width, height=cam.height,
                    camera_xyz=rr.ViewCoordinates.RDF, image_plane_distance=IMAGE_PLANE_M),
     ]
 

@@ -10,7 +10,7 @@ own clock ``stamp_ns`` where one exists (it becomes MCAP ``publish_time``).
 from __future__ import annotations
 
 import math
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -35,7 +35,22 @@ class Pose(Frozen):
 
 
 class CameraIntrinsics(Frozen):
-    """Pinhole intrinsics; ``height_m`` is the optical centre above the floor, ``pitch`` the tilt."""
+    """A pinhole camera and where it sits on its robot.
+
+    Pixels follow the ROS/OpenCV convention (``sensor_msgs/CameraInfo`` K, OpenCV's
+    camera model): pixel ``(u, v)`` has its centre at ``(u, v)``, so the ray through it
+    has slopes ``((u - cx) / fx, (v - cy) / fy)``; a centred camera of width W has
+    ``cx = (W - 1) / 2``. (Logs written before schema v3 of the events that carry a
+    camera put pixel centres at ``u + 0.5``; their upcaster moves ``cx``, ``cy`` by half
+    a pixel, so they keep their rays.)
+
+    Mounting, in the robot's base frame (x forward, y left, z up, origin on the floor):
+    the optical centre is ``forward_m`` ahead, ``left_m`` to the left and ``height_m``
+    above the floor; the optical axis is turned ``yaw`` (rad, counter-clockwise) from the
+    base's x axis and tilted ``pitch`` (rad, positive looking down) below the horizontal.
+    ``mount`` says where the mounting came from: the mission's sensors settings, or the
+    robot's tf tree (``/tf_static``).
+    """
 
     width: int
     height: int
@@ -47,11 +62,15 @@ class CameraIntrinsics(Frozen):
     pitch: float = 0.0
     depth_min_m: float = 0.5
     depth_max_m: float = 5.0
+    forward_m: float = 0.0
+    left_m: float = 0.0
+    yaw: float = 0.0
+    mount: Literal["mission", "tf"] = "mission"
 
     @staticmethod
     def from_hfov(width: int, height: int, hfov_deg: float = 79.0, **kw: Any) -> CameraIntrinsics:
         f = (width / 2.0) / math.tan(math.radians(hfov_deg) / 2.0)
-        return CameraIntrinsics(width=width, height=height, fx=f, fy=f, cx=width / 2.0, cy=height / 2.0, **kw)
+        return CameraIntrinsics(width=width, height=height, fx=f, fy=f, cx=(width - 1) / 2.0, cy=(height - 1) / 2.0, **kw)
 
 
 class Event(Frozen):

@@ -4,7 +4,7 @@ Grouped by where they come from:
 
 * mission lifecycle (engine): ``MissionStarted``, ``MissionEnded``
 * observations (adapters): ``FrameObserved``, ``PanoramaCaptured``, ``ActionExecuted``,
-  ``RobotStatusChanged``, ``OperatorInstructed``, ``ObservationRejected``
+  ``RobotStatusChanged``, ``GoalStatusReported``, ``OperatorInstructed``, ``ObservationRejected``
 * model traffic (gateway): ``ModelRequested`` (a decision), ``ModelResponded``
 * decisions (policies): ``PolicyInvoked``, ``RobotTurnBegan``, ``TasksRegistered``, ``PlannerAnswerApplied``,
   ``GoalsAssigned``, ``CandidateProposed``, ``VerificationJudged``, ``TargetAssigned``, ``TaskClosed``,
@@ -161,7 +161,8 @@ class MissionStarted(Event):
 
 class MissionEnded(Event):
     type: Literal["MissionEnded"] = "MissionEnded"
-    reason: Literal["tasks_closed", "budget", "fault", "interrupted", "stopped"]
+    #: ``input_ended``: a recording (a bag) had no more observations
+    reason: Literal["tasks_closed", "budget", "fault", "interrupted", "stopped", "input_ended"]
     outcome: dict[str, Any] = Field(default_factory=dict)
 
 
@@ -177,9 +178,9 @@ class FrameObserved(Event):
     robots or across a track switch.
     """
 
-    SCHEMA_VERSION = 2
+    SCHEMA_VERSION = 3
     type: Literal["FrameObserved"] = "FrameObserved"
-    v: int = 2
+    v: int = 3
     robot: str
     pose: Pose
     camera: CameraIntrinsics
@@ -193,9 +194,9 @@ class FrameObserved(Event):
 
 
 class PanoramaCaptured(Event):
-    SCHEMA_VERSION = 2
+    SCHEMA_VERSION = 3
     type: Literal["PanoramaCaptured"] = "PanoramaCaptured"
-    v: int = 2
+    v: int = 3
     robot: str
     pose: Pose
     camera: CameraIntrinsics
@@ -220,6 +221,26 @@ class RobotStatusChanged(Event):
     robot: str
     status: Literal["active", "faulted", "reconnected", "stopped"]
     reason: str = ""
+
+
+class GoalStatusReported(Event):
+    """What a robot's navigation stack said about a goal the engine sent it.
+
+    From Nav2's ``NavigateToPose`` action: the goal was ``accepted`` or ``rejected``,
+    is ``executing``, or ended ``succeeded``, ``aborted`` or ``canceled``. ``goal_id``
+    is the action's goal id (hex), ``x``/``y`` the goal as sent. A rejected or aborted
+    goal that is still the robot's current goal returns the robot to the policy at the
+    next decision (``engine.reducers.robots.on_goal_status``).
+    """
+
+    type: Literal["GoalStatusReported"] = "GoalStatusReported"
+    robot: str
+    goal_id: str
+    status: Literal["accepted", "rejected", "executing", "succeeded", "aborted", "canceled"]
+    x: float
+    y: float
+    reason: str = ""
+    superseded: bool = False
 
 
 class ObservationRejected(Event):
@@ -427,6 +448,7 @@ EVENT_TYPES: tuple[type[Event], ...] = (
     PanoramaCaptured,
     ActionExecuted,
     RobotStatusChanged,
+    GoalStatusReported,
     OperatorInstructed,
     ObservationRejected,
     ModelRequested,
@@ -452,6 +474,7 @@ AnyEvent = Annotated[
     | PanoramaCaptured
     | ActionExecuted
     | RobotStatusChanged
+    | GoalStatusReported
     | OperatorInstructed
     | ObservationRejected
     | ModelRequested

@@ -18,6 +18,12 @@ History
 * ``FrameObserved`` and ``PanoramaCaptured`` v1 -> v2: ``instances`` (ids taken as
   global) and ``categories`` became ``mask`` (local detection ids) and ``detections``
   (id, category, score); v1 carried no scores, so each detection gets 1.0.
+* ``FrameObserved`` and ``PanoramaCaptured`` v2 -> v3: pixels follow the ROS/OpenCV
+  convention (pixel ``u``'s centre at ``u``, where v2 put it at ``u + 0.5``); the
+  camera's ``cx`` and ``cy`` move by half a pixel so that every ray stays where it was
+  (a centred 160-pixel camera's ``cx`` 80.0 becomes 79.5). v3 cameras also carry their
+  mounting (``forward_m``, ``left_m``, ``yaw``, ``mount``), absent before: the camera sat
+  at the robot's origin, as the defaults say.
 """
 
 from __future__ import annotations
@@ -112,6 +118,23 @@ def _frame_v1_to_v2(d: dict[str, Any]) -> dict[str, Any]:
 @upcaster("PanoramaCaptured", 1)
 def _panorama_v1_to_v2(d: dict[str, Any]) -> dict[str, Any]:
     return {**d, "views": [_detections_v1(v) for v in d.get("views", ())]}
+
+
+def _half_pixel(d: dict[str, Any]) -> dict[str, Any]:
+    cam = dict(d["camera"])
+    cam["cx"] = float(cam["cx"]) - 0.5
+    cam["cy"] = float(cam["cy"]) - 0.5
+    return {**d, "camera": cam}
+
+
+@upcaster("FrameObserved", 2)
+def _frame_v2_to_v3(d: dict[str, Any]) -> dict[str, Any]:
+    return _half_pixel(d)
+
+
+@upcaster("PanoramaCaptured", 2)
+def _panorama_v2_to_v3(d: dict[str, Any]) -> dict[str, Any]:
+    return _half_pixel(d)
 
 
 def upcast(d: dict[str, Any]) -> dict[str, Any]:

@@ -272,6 +272,9 @@ class MappingConfig(Section):
     assoc_depth_band_m: float = Field(0.3, gt=0.0, description="a detection's pixels beyond this (or 3 robust sigmas) from its median depth are background")
     assoc_confirm_obs: int = Field(2, ge=1, description="a tentative instance joins I_t once this many detections (views) made it")
     assoc_confirm_support: float = Field(0.5, ge=0.0, description="... and their detection scores sum to at least this")
+    assoc_min_score: float = Field(
+        0.0, ge=0.0, le=1.0, description="a detection whose score (the detector's confidence) is below this is background; 0: every detection counts"
+    )
     assoc_trim: float = Field(
         0.02, ge=0.0, lt=0.5, description="an instance's box leaves out this fraction of its voxels at each end of each axis (stray voxels of bleeding masks, noisy depth, drift)"
     )

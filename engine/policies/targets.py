@@ -204,6 +204,13 @@ def approach_set(state: MissionState, target_id: int, trav: np.ndarray, cfg: Tar
     los = ~(sub[prow, pcol] & ~foot[prow, pcol]).any(axis=1)
     if los.any():
         rr, cc, xs, ys = rr[los], cc[los], xs[los], ys[los]
+    if state.refused_goals:
+        # not where a robot's navigation stack already rejected or aborted a goal
+        refused = np.asarray(state.refused_goals, np.float64)
+        far = (np.hypot(xs[:, None] - refused[None, :, 0], ys[:, None] - refused[None, :, 1]) > REFUSED_GOAL_M).all(axis=1)
+        rr, cc, xs, ys = rr[far], cc[far], xs[far], ys[far]
+        if rr.size == 0:
+            return Approach((), ())
     # ... and on the side it was seen from: a wall-mounted target's footprint takes in the
     # wall, so the ray test above passes from the next room too
     front = in_front(state.instances[target_id], xs, ys)
@@ -225,6 +232,9 @@ def approach_set(state: MissionState, target_id: int, trav: np.ndarray, cfg: Tar
     gaps = tuple(round(float(own_dist[rr[i], cc[i]]), 4) for i in pick)
     return Approach(cells, poses, gaps)
 
+
+#: no approach pose within this of a goal a navigation stack refused (``MissionState.refused_goals``)
+REFUSED_GOAL_M = 0.3
 
 #: how a reachable pose ranks (smaller is better): see :func:`_choose`
 PoseKey = tuple[float, ...]

@@ -248,6 +248,10 @@ def associate(
 ) -> Associated:
     """Fold one view's detections into the instance set (steps 1-6 above); inputs untouched."""
     voxel = rules.voxel_m
+    low = [d.id for d in detections if d.score < rules.assoc_min_score]
+    if low:  # a detection the detector was unsure of is background (``mapping.assoc_min_score``)
+        mask = np.where(np.isin(mask, np.asarray(low, mask.dtype)), np.zeros((), mask.dtype), mask)
+        detections = [d for d in detections if d.score >= rules.assoc_min_score]
     views = _views(depth_mm, mask, detections, camera, pose, rules)
     if views is None:
         return Associated(instances, tracks, next_instance, {})

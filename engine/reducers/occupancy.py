@@ -16,7 +16,7 @@ from dataclasses import replace
 import numpy as np
 
 from engine.events.base import CameraIntrinsics, Pose
-from engine.reducers.geometry import backproject, column_headings
+from engine.reducers.geometry import backproject, camera_pose, column_headings
 from engine.reducers.rules import FoldRules
 from engine.reducers.state import FREE, OCCUPIED, UNKNOWN, OccupancyMap, frozen_array
 
@@ -35,8 +35,9 @@ def fold_depth(
     pts, pix = backproject(depth_mm, camera, pose)
     res = occ.resolution
     width = camera.width
-    hx = pts[:, 0] - pose.x
-    hy = pts[:, 1] - pose.y
+    eye = camera_pose(pose, camera)  # free rays start at the optical centre
+    hx = pts[:, 0] - eye.x
+    hy = pts[:, 1] - eye.y
     horiz = np.hypot(hx, hy)
     is_obst = (pts[:, 2] >= rules.obstacle_z_min_m) & (pts[:, 2] <= rules.obstacle_z_max_m)
     cols = pix[:, 1]
@@ -51,8 +52,8 @@ def fold_depth(
     n_steps = int(math.ceil(max(float(reach.max(initial=0.0)), 0.0) / (0.5 * res))) + 1
     t = np.arange(n_steps) * (0.5 * res)
     keep = t[None, :] <= reach[:, None]
-    rx = pose.x + np.cos(heads)[:, None] * t[None, :]
-    ry = pose.y + np.sin(heads)[:, None] * t[None, :]
+    rx = eye.x + np.cos(heads)[:, None] * t[None, :]
+    ry = eye.y + np.sin(heads)[:, None] * t[None, :]
     fr = np.floor((ry[keep] - occ.origin_y) / res).astype(np.int64)
     fc = np.floor((rx[keep] - occ.origin_x) / res).astype(np.int64)
     h, w = grid.shape

@@ -11,6 +11,7 @@ from engine.events.types import (
     CommandIssued,
     FrameObserved,
     GoalsAssigned,
+    GoalStatusReported,
     ObservationRejected,
     PlannerAnswerApplied,
     RobotStatusChanged,
@@ -79,6 +80,42 @@ def on_status(state: MissionState, e: RobotStatusChanged) -> MissionState:
     for task in s.tasks:
         if task.status == "assigned" and task.robot == e.robot:
             s = s.with_task(replace(task, status="verified", robot=None, approach=None))
+    return s
+
+
+#: a reported goal is the robot's current one if it lies this close to it (m): the stack
+#: echoes the goal it was sent, in float32 at worst
+SAME_GOAL_M = 0.01
+
+
+def on_goal_status(state: MissionState, e: GoalStatusReported) -> MissionState:
+    """A goal the navigation stack rejected or aborted no longer holds the robot.
+
+    Only when it is still the robot's current goal (a superseded goal's end, such as
+    Nav2 aborting a goal a newer one preempted, changes nothing): the goal is dropped (purpose ``lost``), so the policy plans the robot again
+    at its next decision instead of waiting ``replan_every`` ticks; the point joins the
+    robot's ``reached`` goals, so exploration does not send it there again, and the
+    state's ``refused_goals``, so no target approach is chosen there again; a target task
+    it was approaching goes back to the pool (``verified``), as for a faulted robot, and
+    is assigned afresh, from another approach pose. Every report is counted (``goal_reports``).
+    """
+    try:
+        robot = state.robot(e.robot)
+    except KeyError:
+        return state
+    robot = replace(robot, goal_reports=(*robot.goal_reports, (e.tick, e.status)))
+    g = robot.goal
+    current = g is not None and (g.x - e.x) ** 2 + (g.y - e.y) ** 2 <= SAME_GOAL_M**2
+    if e.status not in ("rejected", "aborted") or not current or e.superseded:
+        return state.with_robot(robot)
+    reached = robot.reached if (e.x, e.y) in robot.reached else (*robot.reached, (e.x, e.y))
+    task = robot.goal_task if robot.goal_purpose == "target" else None
+    refused = state.refused_goals if (e.x, e.y) in state.refused_goals else (*state.refused_goals, (e.x, e.y))
+    s = replace(state.with_robot(replace(robot, goal=None, path=(), goal_task=None, goal_purpose="lost", reached=reached)),
+                refused_goals=refused)
+    for t in s.tasks:
+        if task is not None and t.spec.id == task and t.status == "assigned" and t.robot == e.robot:
+            s = s.with_task(replace(t, status="verified", robot=None, approach=None))
     return s
 
 

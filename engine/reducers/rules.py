@@ -72,6 +72,8 @@ class FoldRules:
     assoc_confirm_obs: int = 2
     #: ... and their scores sum to this much (``mapping.assoc_confirm_*``)
     assoc_confirm_support: float = 0.5
+    #: detections scoring below this are background (``mapping.assoc_min_score``; 0: every one counts)
+    assoc_min_score: float = 0.0
     #: an instance's box (``InstanceRecord.bounds``) spans its voxels less this fraction
     #: at each end of each axis (``mapping.assoc_trim``; :func:`association.robust_bounds`)
     assoc_trim: float = 0.02
@@ -119,6 +121,7 @@ def rules_from_policy(policy: dict[str, Any], max_rounds: int = FoldRules.max_ro
         # absent: the log predates tentative instances, and every detection counted at once
         assoc_confirm_obs=int(_get(policy, m, "assoc_confirm_obs", 1)),
         assoc_confirm_support=float(_get(policy, m, "assoc_confirm_support", 0.0)),
+        assoc_min_score=float(_get(policy, m, "assoc_min_score", d.assoc_min_score)),
         # absent: the log predates trimmed boxes, which spanned every voxel
         assoc_trim=float(_get(policy, m, "assoc_trim", 0.0)),
         views=_get(policy, "team", "sharing", "shared") == "none",

@@ -308,6 +308,8 @@ class RobotState:
     bumps: int = 0
     #: messages of this robot its adapter refused (``ObservationRejected``)
     rejected: int = 0
+    #: what its navigation stack reported about its goals, as (tick, status) (``GoalStatusReported``)
+    goal_reports: tuple[tuple[int, str], ...] = ()
 
 
 @dataclass(frozen=True)
@@ -388,6 +390,10 @@ class MissionState:
     hypotheses: tuple[Hypothesis, ...] = ()
     models: ModelCache = ModelCache()
     assignments: tuple[Assignment, ...] = ()
+    #: goals a robot's navigation stack rejected or aborted while they were its current
+    #: goal (``GoalStatusReported``): no target approach is chosen within
+    #: ``REFUSED_GOAL_M`` of one (``engine.policies.targets.approach_set``)
+    refused_goals: tuple[tuple[float, float], ...] = ()
     assignment_q: float = 0.0
     #: the last planner answer (``assign_frontiers`` request id) that goals were made
     #: from: a newer answer is still to be applied (Co-NavGPT)

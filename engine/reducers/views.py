@@ -34,6 +34,7 @@ from engine.events.types import (
     CommandIssued,
     FrameObserved,
     GoalsAssigned,
+    GoalStatusReported,
     MissionEnded,
     MissionStarted,
     ModelRequested,
@@ -77,7 +78,7 @@ def opened(observer: MissionState, e: MissionStarted, fold: Fold) -> MissionStat
 def owners(state: MissionState, e: Event) -> frozenset[str]:
     """The robots whose views fold ``e``."""
     everyone = frozenset(v.view_of for v in state.views if v.view_of is not None)
-    if isinstance(e, FrameObserved | PanoramaCaptured | ActionExecuted | RobotStatusChanged | ObservationRejected):
+    if isinstance(e, FrameObserved | PanoramaCaptured | ActionExecuted | RobotStatusChanged | ObservationRejected | GoalStatusReported):
         return frozenset({e.robot})  # a robot's own observations
     if isinstance(e, BROADCAST):
         return everyone

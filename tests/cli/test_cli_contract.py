@@ -43,7 +43,8 @@ def test_run_records_a_log_and_prints_its_digest(run_log: Path) -> None:
         assert key in info
     assert info["truncated"] is False and info["recovered_events"] == 0
     assert info["ended"] in ("budget", "tasks_closed")
-    assert info["ticks"] == 39 if info["ended"] == "budget" else info["ticks"] < 39  # --ticks 40: ticks 0..39
+    assert info["ticks"] == 40 if info["ended"] == "budget" else info["ticks"] < 40  # --ticks 40: ticks 0..39
+    assert info["last_tick"] == info["ticks"] - 1
     assert set(info["outcome"]["tasks"]) == {"t0", "t1"}
     assert "spl" in info["outcome"]["score"] and "success" in info["outcome"]["score"]
 

@@ -40,7 +40,7 @@ class WallAdapter:
     def _frame(self, rid: str, tick: int) -> FrameObserved:
         p = self.poses[rid]
         d_m = max(0.5, 4.0 - p.x)
-        u = (np.arange(self.cam.width) + 0.5 - self.cam.cx) / self.cam.fx
+        u = (np.arange(self.cam.width) - self.cam.cx) / self.cam.fx
         depth = np.broadcast_to(np.full(self.cam.width, d_m * 1000.0), (self.cam.height, self.cam.width)).astype(np.uint16)
         inst = np.zeros((self.cam.height, self.cam.width), np.uint16)
         inst[8:16, 10:20] = 3

@@ -296,3 +296,34 @@ def test_a_simulated_runs_state_is_the_fold_of_its_log_at_every_tick(tmp_path: P
     # per tick (replay's last hash also holds MissionEnded)
     n = len(live.tick_hashes) - 1
     assert n >= 29 and live.tick_hashes[:n] == again.tick_hashes[:n]
+
+
+# ----------------------------------------------------------------------------- every type decodes
+
+
+def test_every_event_type_is_in_the_union_a_log_is_read_with() -> None:
+    """An event type missing from ``AnyEvent`` is written but cannot be read back (the log
+    would read as corrupt from its first such event)."""
+    import typing
+
+    from engine.events.types import EVENT_ADAPTER, EVENT_TYPES, AnyEvent
+
+    union = typing.get_args(typing.get_args(AnyEvent)[0])
+    assert set(union) == set(EVENT_TYPES)
+    assert "GoalStatusReported" in EVENT_ADAPTER.json_schema()["discriminator"]["mapping"]
+
+
+def test_v2_cameras_upcast_to_the_ros_pixel_convention_keeping_every_ray() -> None:
+    """v2 put pixel u's centre at u + 0.5; v3 (ROS/OpenCV) at u: cx and cy move by half a pixel."""
+    from engine.events.upcast import upcast
+
+    cam = {"width": 160, "height": 120, "fx": 97.0, "fy": 97.0, "cx": 80.0, "cy": 60.0}
+    v2 = {"type": "FrameObserved", "v": 2, "robot": "r0", "pose": {"x": 0.0, "y": 0.0}, "camera": cam,
+          "depth": None, "mask": None}
+    got = upcast(dict(v2))
+    assert got["v"] == 3 and got["camera"]["cx"] == 79.5 and got["camera"]["cy"] == 59.5
+    assert v2["camera"]["cx"] == 80.0  # the input is untouched
+    u = 17
+    assert (u + 0.5 - cam["cx"]) / cam["fx"] == (u - got["camera"]["cx"]) / cam["fx"]
+    pan = upcast({"type": "PanoramaCaptured", "v": 2, "robot": "r0", "pose": {"x": 0.0, "y": 0.0}, "camera": cam, "views": []})
+    assert pan["camera"]["cx"] == 79.5

@@ -85,7 +85,7 @@ def test_base_commands_work_with_every_extra_blocked(tmp_path: Path) -> None:
     (mission,) = sorted((tmp_path / "m").glob("*.json"))
     rc, out, err, _ = _corelnav(["run", str(mission), "--ticks", "3", "--out", str(tmp_path / "r.mcap"), "--json"], HEAVY)
     assert rc == 0, err
-    assert json.loads(out)["ticks"] == 2
+    assert json.loads(out)["ticks"] == 3  # ticks 0, 1, 2
 
 
 @pytest.mark.parametrize(

@@ -29,7 +29,7 @@ def test_wall_depth_is_camera_z_not_range(d: float, yaw_deg: float) -> None:
     mid = f.depth[59:61]  # rows either side of the optical axis see the wall
     assert np.all(np.abs(mid.astype(int) - int(round(d * 1000))) <= 10)
     # off-centre columns: range differs from camera-z depth by more than the tolerance
-    a = (0.5 - CAM.cx) / CAM.fx
+    a = (0.0 - CAM.cx) / CAM.fx  # column 0 (ROS convention: its centre at u = 0)
     rng_edge = d * math.sqrt(1 + a * a)
     assert abs(rng_edge - d) > 0.02
     assert abs(int(f.depth[60, 0]) - d * 1000) <= 10
@@ -40,7 +40,7 @@ def test_out_of_range_reads_zero_and_floor_is_exact() -> None:
     f = render(Scene(box_world([], size=14.0)), 1.0, 7.0, 0.0, CAM, rgb=False)
     assert np.all(f.depth[58:62] == 0)  # far wall 13 m away: no return
     for v in (80, 100, 119):  # floor rows: t = h / b
-        b = (v + 0.5 - CAM.cy) / CAM.fy
+        b = (v - CAM.cy) / CAM.fy
         t = CAM.height_m / b
         got = f.depth[v, 80] / 1000.0
         if CAM.depth_min_m <= t <= CAM.depth_max_m:
@@ -55,7 +55,7 @@ def test_box_side_and_top_depth() -> None:
     f = render(Scene(w), 1.0, 5.0, 0.0, CAM, rgb=True)
     col = 80
     for v in range(60, 120):
-        b = (v + 0.5 - CAM.cy) / CAM.fy
+        b = (v - CAM.cy) / CAM.fy
         z_at_face = CAM.height_m - 2.0 * b
         if 0.0 <= z_at_face <= 0.5:
             assert abs(f.depth[v, col] - 2000) <= 1 and f.instances[v, col] == 1
