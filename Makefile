@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test lint typecheck bench clean venv
+.PHONY: demo live-demo test lint typecheck bench clean venv
 
 # Every extra (corelnav/extras.py says which command needs which) and the dev tools;
 # constraints.txt pins torch to the CPU wheel so pip never resolves another one.
@@ -20,6 +20,10 @@ venv: $(STAMP)
 demo: $(STAMP)
 	$(BIN)/corelnav run missions/demo.json --out runs/demo.mcap
 	$(BIN)/corelnav replay runs/demo.mcap --check
+
+## live-demo: the simulated robot team on 127.0.0.1, and `corelnav live` against it over Zenoh
+live-demo: $(STAMP)
+	$(BIN)/python tools/live_demo.py --mission missions/robot-demo.json --out runs/live-demo.mcap
 
 MCAP_CHECK := tools/mcap-check/node_modules/.installed
 $(MCAP_CHECK): tools/mcap-check/package.json

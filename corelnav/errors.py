@@ -44,7 +44,7 @@ USER_ERRORS: tuple[tuple[str, str], ...] = (
     ("engine.vocabulary", "UnknownCategory"),          # a category the vocabulary lacks
     ("adapters.models.parser", "ParseError"),          # an instruction the rule parser cannot read
     ("adapters.robot.bridge", "RobotBridgeError"),     # robots that cannot be reached (endpoints are input)
-    ("adapters.robot.ingest", "BagError"),             # a bag without the mission's robots or topics
+    ("adapters.robot.bagread", "BagError"),            # a bag that cannot be read, or whose definitions the engine cannot
     ("corelnav.viz.figure", "FigureError"),            # --ticks of a figure beyond the log
 )
 

@@ -24,8 +24,12 @@ from engine.runtime import RunResult, run_mission
 
 
 def ingest_bag(bag_path: str | Path, mission: Mission, out_log: str | Path, policy: Policy | None = None,
-               gateway: Gateway | None = None, models_info: dict[str, Any] | None = None) -> RunResult:
+               gateway: Gateway | None = None, models_info: dict[str, Any] | None = None,
+               notes: list[str] | None = None) -> RunResult:
     """Ingest ``bag_path`` for ``mission`` into the engine log ``out_log`` (open loop).
+
+    ``notes`` (if given) receives what ingest assumed, one line each (a camera mounted
+    from the mission for want of tf).
 
     ``policy`` defaults to the ``corelnav`` preset and ``gateway`` to the mission's models.
     Raises :class:`~adapters.robot.ingest.BagError` or ``MissionError`` for a bag that
@@ -45,9 +49,11 @@ def ingest_bag(bag_path: str | Path, mission: Mission, out_log: str | Path, poli
     from corelnav.backends import perceive
 
     bag = load_bag(bag_path, mission)
+    if notes is not None:
+        notes.extend(bag.notes)
     adapter = perceive(bag, mission)  # the mission's detector model, as live
-    return run_mission(mission, adapter, policy, gateway, out=out_log, ticks=min(bag.n_ticks, mission.budget_ticks),
-                       models_info=models_info, inputs=[bag_path])
+    # the mission's budget as written; a bag shorter than it ends the run (``input_ended``)
+    return run_mission(mission, adapter, policy, gateway, out=out_log, models_info=models_info, inputs=[bag_path])
 
 
 def write_bag(mission: Mission, path: str | Path, policy: Policy, gateway: Gateway, ticks: int | None = None,

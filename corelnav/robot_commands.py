@@ -23,6 +23,7 @@ from pathlib import Path
 import click
 
 from corelnav import choices
+from corelnav.endings import ended_line
 from corelnav.errors import Command, UserError, signals_as_interrupt
 from corelnav.extras import require
 from corelnav.viz.live import ViewTarget, view_option, watch
@@ -68,10 +69,10 @@ def live(mission_path: str, out: str | None, preset: str, sets: tuple[str, ...],
         click.echo(f"interrupted; robots stopped; log: {out_path}", err=True)
         raise SystemExit(130) from None
     if as_json:
-        click.echo(json.dumps({"log": out_path, "digest": result.digest, "ticks": result.ticks, "reason": result.reason,
+        click.echo(json.dumps({"log": out_path, "digest": result.digest, "ticks": result.ticks + 1, "last_tick": result.ticks, "reason": result.reason,
                                "outcome": result.outcome, "rejected_goals": len(adapter.rejected)}, sort_keys=True, default=str))
         return
-    click.echo(f"mission {mission.name}: {result.reason} after {result.ticks} ticks ({result.events} events)")
+    click.echo(f"mission {mission.name}: {ended_line(result.reason, result.ticks, result.events)}")
     for tid, t in sorted(result.outcome.get("tasks", {}).items()):
         by = f" by {t['closed_by']} at tick {t['tick']}" if t.get("closed_by") else ""
         click.echo(f"  task {tid}: {t.get('status')}{by}")
@@ -90,7 +91,11 @@ def live(mission_path: str, out: str | None, preset: str, sets: tuple[str, ...],
 @click.option("--set", "sets", multiple=True, metavar="KEY=VALUE", help="Policy setting on top of the preset (repeatable).")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object: log, digest, ticks, events, reason.")
 def ingest(bag: str, mission_path: str, out: str, preset: str, sets: tuple[str, ...], as_json: bool) -> None:
-    """Turn a recorded ROS 2 BAG (MCAP or SQLite3) into an engine log, open-loop."""
+    """Turn a recorded ROS 2 BAG into an engine log, open-loop.
+
+    BAG is a rosbag2 folder (with metadata.yaml), or a single MCAP or SQLite3 file,
+    whatever its name.
+    """
     require("robot", "rosbags", why="reading ROS 2 bags")
     from corelnav.ingest import ingest_bag
     from corelnav.providers import build_gateway, models_info
@@ -101,10 +106,13 @@ def ingest(bag: str, mission_path: str, out: str, preset: str, sets: tuple[str, 
     mission = load_mission(mission_path)
     policy = make_policy(preset, parse_set_options(sets))
     mission = prepare_mission(mission, policy.config)
-    result = ingest_bag(bag, mission, out, policy, build_gateway(mission.models), models_info(mission.models))
+    notes: list[str] = []
+    result = ingest_bag(bag, mission, out, policy, build_gateway(mission.models), models_info(mission.models), notes)
+    for line in notes:  # what was assumed, on stderr: stdout stays one JSON object with --json
+        click.echo(f"note: {line}", err=True)
     if as_json:
-        click.echo(json.dumps({"log": out, "digest": result.digest, "ticks": result.ticks, "events": result.events,
+        click.echo(json.dumps({"log": out, "digest": result.digest, "ticks": result.ticks + 1, "last_tick": result.ticks, "events": result.events,
                                "reason": result.reason}, sort_keys=True))
         return
-    click.echo(f"ingested {bag}: {result.ticks} ticks, {result.events} events ({result.reason}); log: {out}")
+    click.echo(f"ingested {bag}: {ended_line(result.reason, result.ticks, result.events, input_name='the bag')}; log: {out}")
     click.echo(f"digest: {result.digest}")

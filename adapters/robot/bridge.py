@@ -15,7 +15,10 @@ A tick (``execute(commands, tick)``):
 
 1. commands become ROS messages, by the command's ``kind`` (its ``purpose`` is never
    read): ``waypoint`` → ``geometry_msgs/PoseStamped`` on the robot's ``goal_pose``
-   (Nav2's convention); ``action`` (a primitive) → a goal 0.25 m ahead or the current
+   (Nav2's convention), or, with ``goal_interface = navigate_to_pose``, a goal of Nav2's
+   ``NavigateToPose`` action (:mod:`adapters.robot.nav2`), whose accepted / rejected /
+   executing / succeeded / aborted / canceled come back as ``GoalStatusReported`` events
+   with the next tick (a stop cancels the goal); ``action`` (a primitive) → a goal 0.25 m ahead or the current
    position turned by 30 degrees; ``stop`` → the robot's current pose as goal *and*
    ``std_msgs/String "stop"`` on ``<ns>/corelnav/status``; ``panorama`` →
    ``std_msgs/String "panorama"`` on ``<ns>/corelnav/panorama_request`` and, if the
@@ -28,8 +31,8 @@ A tick (``execute(commands, tick)``):
 3. the bridge waits until every active robot has delivered a fresh synchronized frame
    (received after the heartbeat, newer than its last one), or ``tick_period_s`` passes;
 4. the tick's events come from :meth:`~adapters.robot.sync.TickBuilder.events`
-   (``RobotStatusChanged``, ``PanoramaCaptured``, ``ActionExecuted``, ``FrameObserved``
-   per robot in mission order; ``source`` is ``robot:<id>``, ``stamp_ns`` the robot's
+   (``RobotStatusChanged``, ``GoalStatusReported``, ``PanoramaCaptured``,
+   ``ActionExecuted``, ``FrameObserved`` per robot in mission order; ``source`` is ``robot:<id>``, ``stamp_ns`` the robot's
    header stamp).
 
 Reliability: a robot silent for ``fault_timeout_s`` is reported ``faulted`` (the policy
@@ -64,7 +67,7 @@ from adapters.robot.sync import (
     stream_type,
 )
 from engine.events.base import Event
-from engine.events.types import CommandIssued, PanoramaCaptured
+from engine.events.types import CommandIssued, GoalStatusReported, PanoramaCaptured
 from engine.mission import Mission
 
 log = logging.getLogger("corelnav.robot")
@@ -112,6 +115,12 @@ class RobotAdapter:
         #: goals refused by the max-distance check, as (tick, robot, distance)
         self.rejected: list[tuple[int, str, float]] = []
         self.closed = False
+        #: per robot with ``goal_interface = navigate_to_pose``: its action client
+        self._nav: dict[str, Any] = {}
+        #: per robot, the id of the last action goal sent (an older goal's news is ``superseded``)
+        self._latest_goal: dict[str, str] = {}
+        #: what the action servers said since the last tick, per robot
+        self._goal_news: dict[str, list[GoalStatusReported]] = {}
 
     # -- protocol
     def start(self, mission: Mission) -> list[Event]:
@@ -180,12 +189,14 @@ class RobotAdapter:
                 wake = [d for d in (frame_deadline, pan_deadline, min_end) if d > now]
                 self._lock.wait(max(0.0, min(wake) - now) if wake else 0.01)
             status = tb.update_status(frames, self._clock(), spec.fault_timeout_s)
+            news = {r: [e.model_copy(update={"tick": tick}) for e in evs] for r, evs in self._goal_news.items() if evs}
+            self._goal_news = {}
         for r in panorama - set(pans):
             log.warning("tick %d: %s: no panorama within %.1f s", tick, r, spec.panorama_timeout_s)
         for r, (st, _why) in status.items():
             if st == "faulted":
                 self._stop(r, tick)
-        return tb.events(tick, frames, pans, status)
+        return tb.events(tick, frames, pans, status, goals=news)
 
     def close(self) -> None:
         """Stop every robot, publish the ``ended`` heartbeat, close the session (idempotent)."""
@@ -202,6 +213,12 @@ class RobotAdapter:
         except Exception as e:  # noqa: BLE001 - closing must finish
             log.warning("robot bridge: stopping robots failed: %s", e)
         finally:
+            for c in self._nav.values():
+                try:
+                    c.close()
+                except Exception:  # noqa: BLE001
+                    pass
+            self._nav.clear()
             for s in self._subs:
                 try:
                     s.undeclare()
@@ -229,12 +246,40 @@ class RobotAdapter:
         import zenoh
 
         assert self.spec is not None and self.asm is not None
+        rm.typestore()  # built before any Zenoh callback needs it (see messages.typestore)
+        if any(link.topics.goal_interface == "navigate_to_pose" for link in self.spec.robots):
+            from adapters.robot.nav2 import register_types
+
+            register_types()
         if self._session is None:
             self._session = zenoh.open(zenoh_config(self.spec))
+        keys: set[str] = set()
         for link in self.spec.robots:
             for stream, topic in input_streams(link).items():
-                self._subs.append(self._session.declare_subscriber(self._key(link, topic, stream_type(link, stream)),
-                                                                   self._callback(link.id, stream, stream_type(link, stream))))
+                key = self._key(link, topic, stream_type(link, stream))
+                if key in keys:
+                    continue  # a team topic (``/tf``) listed by every robot: one subscription
+                keys.add(key)
+                self._subs.append(self._session.declare_subscriber(key, self._callback(link.id, stream, stream_type(link, stream))))
+            if link.topics.goal_interface == "navigate_to_pose" and link.id not in self._nav:
+                from adapters.robot.nav2 import NavigateToPoseClient
+
+                self._nav[link.id] = NavigateToPoseClient(
+                    self._session, link.ns, link.id, self._on_goal_update, action=link.topics.navigate_action,
+                    key_prefix=self.spec.key_prefix, frame_id=self.spec.map_frame, key_convention=self.spec.key_convention)
+
+    def _on_goal_update(self, u: Any) -> None:
+        """An action client's news (a Zenoh thread): kept for the next tick's events."""
+        with self._lock:
+            client = self._nav.get(u.robot)
+            latest = self._latest_goal.get(u.robot)
+            ev = GoalStatusReported(robot=u.robot, goal_id=u.goal_id, status=u.status, x=u.x, y=u.y, reason=u.reason,
+                                    superseded=latest is not None and latest != u.goal_id, source=f"robot:{u.robot}",
+                                    stamp_ns=self._robot_stamp(u.robot) if self.ticks is not None else None)
+            self._goal_news.setdefault(u.robot, []).append(ev)
+            log.info("robot %s: goal %s (%.2f, %.2f) %s: %s%s", u.robot, u.goal_id[:8], u.x, u.y, u.status, u.reason,
+                     "" if client is not None else " (client closed)")
+            self._lock.notify_all()
 
     def _callback(self, robot: str, stream: str, msgtype: str) -> Callable[[Any], None]:
         def on_sample(sample: Any) -> None:
@@ -293,6 +338,15 @@ class RobotAdapter:
                             self.spec.max_goal_distance_m)
                 return False
         link = self.spec.link(robot)
+        client = self._nav.get(robot)
+        if client is not None:  # Nav2's action: a stop cancels the goal being pursued
+            if moving:
+                self._latest_goal[robot] = client.send(x, y, yaw, self._robot_stamp(robot))
+                rs.control += 1  # a control message like a publication (the lockstep team counts it)
+            else:
+                client.cancel()
+            rs.moving = moving
+            return True
         msg = rm.pose_stamped(self._robot_stamp(robot), self.spec.map_frame, x, y, yaw)
         self._publish(robot, link.topics.goal, rm.POSE_STAMPED, msg, self._robot_stamp(robot))
         rs.moving = moving

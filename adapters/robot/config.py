@@ -39,8 +39,17 @@ class RobotTopics(Frozen):
     panorama: str | None = "corelnav/panorama"
     #: ``std_msgs/String`` "panorama" asks the robot for one (robots may ignore it)
     panorama_request: str = "corelnav/panorama_request"
-    #: ``geometry_msgs/PoseStamped``, Nav2's ``goal_pose`` convention
+    #: ``geometry_msgs/PoseStamped``, Nav2's ``goal_pose`` convention (``goal_interface = goal_pose``)
     goal: str = "goal_pose"
+    #: how goals reach the robot: a ``PoseStamped`` on ``goal`` (no feedback), or Nav2's
+    #: ``NavigateToPose`` action named ``navigate_action`` (accepted / rejected / aborted /
+    #: succeeded come back as ``GoalStatusReported`` events)
+    goal_interface: Literal["goal_pose", "navigate_to_pose"] = "goal_pose"
+    navigate_action: str = "navigate_to_pose"
+    #: ``tf2_msgs/TFMessage``; a leading ``/`` makes a name absolute (not under the robot's
+    #: namespace). None: no tf, the camera mounting comes from the mission
+    tf: str | None = "/tf"
+    tf_static: str | None = "/tf_static"
     #: ``std_msgs/String``: "stop" and the robot's mission status
     status: str = "corelnav/status"
 
@@ -52,7 +61,12 @@ class RobotLink(Frozen):
     #: ROS namespace without slashes (default: the robot id)
     namespace: str | None = None
     topics: RobotTopics = RobotTopics()
-    #: optical centre above the floor and tilt; default from ``Mission.sensors``
+    #: the frame the pose topic's pose is of (the robot's base, origin on the floor): tf
+    #: gives the camera relative to it. Default: an Odometry's ``child_frame_id``, else
+    #: ``<namespace>/base_footprint``
+    base_frame: str | None = None
+    #: the fallback mounting when tf has no transform from the base to the camera's frame:
+    #: optical centre above the floor and tilt (default from ``Mission.sensors``)
     camera_height_m: float | None = None
     camera_pitch: float = 0.0
 

@@ -18,7 +18,8 @@ Two conventions exist for carrying ROS 2 topics over Zenoh:
   ``ros2 topic list`` on an rmw_zenoh system will not show the bridge's publishers
   (their samples are still delivered to matching subscribers).
 
-Topic names given to this module are relative (``odom``, ``camera/depth``); a robot's
+Topic names given to this module are relative (``odom``, ``camera/depth``: under the
+robot's namespace) or absolute (``/tf``: a leading slash, no namespace); a robot's
 namespace is a single path segment or several (``site/r0``).
 """
 
@@ -34,8 +35,8 @@ def _join(*parts: str) -> str:
 
 
 def ros_topic(namespace: str, topic: str) -> str:
-    """The fully-qualified ROS 2 topic name: ``/<namespace>/<topic>``."""
-    return "/" + _join(namespace, topic)
+    """The fully-qualified ROS 2 topic name: ``/<namespace>/<topic>``, or ``topic`` itself when absolute."""
+    return "/" + (_join(topic) if topic.startswith("/") else _join(namespace, topic))
 
 
 def dds_type_name(msgtype: str) -> str:
@@ -58,7 +59,7 @@ def topic_key(
 
     With ``rmw_zenoh``, a missing ``msgtype``/``type_hash`` becomes ``*`` (for subscribing).
     """
-    name = _join(prefix, namespace, topic)
+    name = _join(prefix, topic) if topic.startswith("/") else _join(prefix, namespace, topic)
     if convention == "ros2dds":
         return name
     t = dds_type_name(msgtype) if msgtype else "*"

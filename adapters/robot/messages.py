@@ -35,6 +35,7 @@ Every function here is pure: numpy arrays in, message objects or bytes out.
 from __future__ import annotations
 
 import math
+import threading
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -72,21 +73,29 @@ INSTANCE_DETECTIONS = "corelnav_msgs/msg/InstanceDetections"
 PANORAMA = "corelnav_msgs/msg/Panorama"
 
 _STORE: Any = None
+_STORE_LOCK = threading.Lock()
 
 
 def typestore() -> Any:
-    """The ROS 2 typestore with the CoRelNav messages registered (built once)."""
-    global _STORE
-    if _STORE is None:
-        from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+    """The ROS 2 typestore with the CoRelNav messages registered (built once, thread-safe).
 
-        ts = get_typestore(Stores.ROS2_HUMBLE)
-        types = {}
-        types.update(get_types_from_msg(INSTANCE_DETECTIONS_MSG, INSTANCE_DETECTIONS))
-        types.update(get_types_from_msg(PANORAMA_MSG, PANORAMA))
-        ts.register(types)
-        _STORE = ts
-    return _STORE
+    Build it before a Zenoh session delivers samples (the bridge and the simulated team
+    do): a restarted robot process whose first heartbeat and first frame both built it,
+    on a Zenoh callback thread and the main thread at once, was seen to hang in
+    rosbags' imports.
+    """
+    global _STORE
+    with _STORE_LOCK:
+        if _STORE is None:
+            from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+            ts = get_typestore(Stores.ROS2_HUMBLE)
+            types = {}
+            types.update(get_types_from_msg(INSTANCE_DETECTIONS_MSG, INSTANCE_DETECTIONS))
+            types.update(get_types_from_msg(PANORAMA_MSG, PANORAMA))
+            ts.register(types)
+            _STORE = ts
+        return _STORE
 
 
 def msgdef(typename: str) -> str:

@@ -7,10 +7,15 @@ ingesting), and thread-safety is the caller's business.
 
 * :class:`TeamAssembler` assembles per robot **synchronized frames**
   (:class:`Observation`): depth, detections and RGB with the *same* header stamp
-  (exact-time sync), the latest ``CameraInfo``, and the pose sample nearest to the
-  frame's stamp — waiting up to ``pose_wait_s`` (after the frame was received) for a
-  pose at or after the stamp, so that the nearest sample is well defined, and refusing
-  poses farther than ``pose_tolerance_s``. It also turns ``Panorama`` messages into
+  (exact-time sync), the latest ``CameraInfo``, and the robot's pose at the frame's
+  stamp — interpolated between the pose samples either side of it, waiting up to
+  ``pose_wait_s`` (after the frame was received) for a sample at or after the stamp, and
+  refusing a stamp farther than ``pose_tolerance_s`` from every sample. The camera's
+  mounting comes from tf: the transform from the robot's base frame to the depth
+  image's ``frame_id`` at the frame's stamp (``/tf_static``, and ``/tf`` for a moving
+  mount), an optical frame (z forward, x right, y down); where tf has none, from the
+  mission (``camera_height_m``, ``camera_pitch``), said once per robot
+  (:attr:`TeamAssembler.notes`). It also turns ``Panorama`` messages into
   ``PanoramaCaptured`` events, counts sequence gaps (from the attachment) and measures
   the path length travelled between frames.
 * :class:`TickBuilder` keeps each robot's status (active / faulted), decides which
@@ -26,6 +31,7 @@ ingesting), and thread-safety is the caller's business.
 from __future__ import annotations
 
 import logging
+import math
 import struct
 from collections import deque
 from collections.abc import Sequence
@@ -35,12 +41,14 @@ from typing import Any
 import numpy as np
 
 from adapters.robot import messages as rm
+from adapters.robot import tf as rtf
 from adapters.robot.config import BridgeSpec, RobotLink
 from engine.events.base import CameraIntrinsics, Event, Pose
 from engine.events.types import (
     ActionExecuted,
     Detection,
     FrameObserved,
+    GoalStatusReported,
     ObservationRejected,
     PanoramaCaptured,
     PanoramaView,
@@ -60,7 +68,13 @@ STREAM_TYPES = {
     "camera_info": rm.CAMERA_INFO,
     "detections": rm.INSTANCE_DETECTIONS,
     "panorama": rm.PANORAMA,
+    "tf": rtf.TF_MESSAGE,
+    "tf_static": rtf.TF_MESSAGE,
 }
+#: streams that belong to the team, not to one robot (one tf tree, frames named per robot)
+TEAM_STREAMS = ("tf", "tf_static")
+#: a camera rolled more than this about its optical axis is noted: the engine assumes none
+MAX_ROLL_RAD = math.radians(2.0)
 
 
 def stream_type(link: RobotLink, stream: str) -> str:
@@ -82,6 +96,10 @@ def input_streams(link: RobotLink) -> dict[str, str]:
         out["detections"] = t.detections
     if t.panorama:
         out["panorama"] = t.panorama
+    if t.tf:
+        out["tf"] = t.tf
+    if t.tf_static:
+        out["tf_static"] = t.tf_static
     return out
 
 
@@ -127,6 +145,7 @@ class Observation:
 @dataclass
 class _Partial:
     depth: np.ndarray | None = None
+    frame_id: str = ""
     rgb: np.ndarray | None = None
     det: rm.Detections | None = None
     rx: float = 0.0
@@ -136,6 +155,8 @@ class _Partial:
 class _Stream:
     link: RobotLink
     poses: deque[tuple[int, Pose]] = field(default_factory=lambda: deque(maxlen=MAX_POSES))
+    #: the frame the poses are of (the link's ``base_frame``, else an Odometry's ``child_frame_id``)
+    base_frame: str = ""
     camera: CameraIntrinsics | None = None
     partial: dict[int, _Partial] = field(default_factory=dict)
     ready: dict[int, Observation] = field(default_factory=dict)
@@ -163,7 +184,12 @@ class TeamAssembler:
             for r in spec.robots
         }
         self._depth_range = (s.depth_min_m, s.depth_max_m)
-        self.streams = {r.id: _Stream(r) for r in spec.robots}
+        self.streams = {r.id: _Stream(r, base_frame=(r.base_frame or f"{r.ns}/base_footprint").lstrip("/")) for r in spec.robots}
+        #: the team's tf tree (``/tf`` and ``/tf_static``)
+        self.tf = rtf.TfBuffer()
+        #: things said once (a camera mounted from the mission for want of tf, a rolled camera)
+        self.notes: list[str] = []
+        self._noted: set[tuple[str, str]] = set()
 
     # -- input
     def on_message(self, robot: str, stream: str, msg: Any, now: float, seq: int | None = None,
@@ -171,6 +197,12 @@ class TeamAssembler:
         """Take one decoded message; a bad one is refused (counted, and reported by the
         next tick as an ``ObservationRejected`` naming ``where`` it came from)."""
         st = self.streams[robot]
+        if stream in TEAM_STREAMS:  # the team's tree: not a sign of this robot's life
+            try:
+                self.tf.add_message(msg, static=stream == "tf_static")
+            except (AttributeError, TypeError, ValueError) as e:
+                self._reject(st, stream, f"{stream}: {e}", where)
+            return
         st.last_rx = now
         if seq is not None:
             last = st.last_seq.get(stream)
@@ -208,6 +240,8 @@ class TeamAssembler:
             if frame != self.spec.map_frame:
                 raise rm.MessageError(f"pose in frame {frame!r}, expected the map frame {self.spec.map_frame!r}")
             p = msg.pose.pose if hasattr(msg, "child_frame_id") else msg.pose
+            if hasattr(msg, "child_frame_id") and not st.link.base_frame and str(msg.child_frame_id).strip("/"):
+                st.base_frame = str(msg.child_frame_id).strip("/")
             stamp = rm.stamp_of(msg.header)
             if st.poses and stamp < st.poses[-1][0]:
                 st.poses.clear()  # the robot's clock went back (restart, bag loop)
@@ -226,6 +260,7 @@ class TeamAssembler:
             part.rx = now
             if stream == "depth":
                 part.depth = rm.depth_mm_of(msg)
+                part.frame_id = str(msg.header.frame_id).strip("/")
             elif stream == "rgb":
                 part.rgb = rm.rgb_of(msg)
             elif stream == "detections":
@@ -233,15 +268,39 @@ class TeamAssembler:
         self._complete(st, now)
 
     def _pose_at(self, st: _Stream, stamp: int, now: float, rx: float) -> Pose | None:
+        """The robot's pose at ``stamp``, interpolated between the samples either side."""
         if not st.poses:
             return None
         after = st.poses[-1][0] >= stamp
         if not after and now - rx < self.spec.pose_wait_s:
             return None  # a pose at or after the stamp may still come
-        best = min(st.poses, key=lambda sp: abs(sp[0] - stamp))
-        if abs(best[0] - stamp) > self.spec.pose_tolerance_s * 1e9:
-            return None
-        return best[1]
+        got = rtf.interpolate_pose([(t, (p.x, p.y, p.yaw)) for t, p in st.poses], stamp, int(self.spec.pose_tolerance_s * 1e9))
+        return Pose(x=got[0], y=got[1], yaw=got[2]) if got is not None else None
+
+    def note(self, robot: str, key: str, text: str) -> None:
+        """Say ``text`` once (per robot and key): logged, and kept in :attr:`notes`."""
+        if (robot, key) not in self._noted:
+            self._noted.add((robot, key))
+            self.notes.append(text)
+            log.warning("%s", text)
+
+    def mounted(self, st: _Stream, cam: CameraIntrinsics, frame_id: str, stamp: int) -> CameraIntrinsics:
+        """``cam`` with its mounting from tf (base frame to ``frame_id`` at ``stamp``), else as configured."""
+        base = st.base_frame
+        tf = self.tf.lookup(base, frame_id, stamp) if frame_id and base else None
+        if tf is None:
+            self.note(st.link.id, "mount", f"robot {st.link.id}: no transform from {base or '(no base frame)'} to "
+                      f"{frame_id or '(no camera frame_id)'} in tf; the camera mounting comes from the mission "
+                      f"(height {cam.height_m:g} m, pitch {cam.pitch:g} rad, at the robot's origin)")
+            return cam
+        m = rtf.camera_mount(tf)
+        if abs(m.roll) > MAX_ROLL_RAD:
+            self.note(st.link.id, "roll", f"robot {st.link.id}: camera {frame_id} is rolled {math.degrees(m.roll):.1f} deg "
+                      "about its optical axis; the engine takes it as level")
+        # rounded to a nanometre / nanoradian: a mount straight ahead reads 0, not 1e-17
+        return cam.model_copy(update={"forward_m": round(m.forward_m, 9), "left_m": round(m.left_m, 9),
+                                      "height_m": round(m.height_m, 9), "yaw": round(m.yaw, 9),
+                                      "pitch": round(m.pitch, 9), "mount": "tf"})
 
     def _complete(self, st: _Stream, now: float) -> None:
         t = st.link.topics
@@ -281,7 +340,7 @@ class TeamAssembler:
         if rgb is not None and rgb.shape != (h, w, 3):
             self._reject(st, "rgb", f"rgb {rgb.shape[1]}x{rgb.shape[0]} does not match depth {w}x{h}")
             return None
-        return Observation(st.link.id, stamp, pose, cam, part.depth, mask, dets, rgb, part.rx)
+        return Observation(st.link.id, stamp, pose, self.mounted(st, cam, part.frame_id, stamp), part.depth, mask, dets, rgb, part.rx)
 
     def _panorama(self, st: _Stream, msg: Any) -> PanoramaCaptured:
         cam = self._camera(st, msg.camera_info)
@@ -297,6 +356,7 @@ class TeamAssembler:
                 raise rm.MessageError(f"panorama view {k}: image size does not match its camera_info")
             views.append(PanoramaView(yaw=float(msg.yaws[k]), depth=depth, mask=det.mask, detections=det.detections(), rgb=rgb))
         stamp = rm.stamp_of(msg.header)
+        cam = self.mounted(st, cam, str(msg.camera_info.header.frame_id).strip("/"), stamp)
         return PanoramaCaptured(robot=st.link.id, pose=rm.pose_of(msg.pose), camera=cam, views=tuple(views),
                                 source=f"robot:{st.link.id}", stamp_ns=stamp)
 
@@ -386,7 +446,10 @@ class TickBuilder:
         return out
 
     def events(self, tick: int, frames: dict[str, Observation], panoramas: dict[str, PanoramaCaptured],
-               status: dict[str, tuple[str, str]], with_action: bool = True) -> list[Event]:
+               status: dict[str, tuple[str, str]], with_action: bool = True,
+               goals: dict[str, list[GoalStatusReported]] | None = None) -> list[Event]:
+        """One tick's events, per robot in mission order: refusals, status, goal news
+        (``goals``: what its navigation stack said), panorama, action, frame."""
         out: list[Event] = []
         for r in self.robots:
             rs = self.state[r]
@@ -399,6 +462,7 @@ class TickBuilder:
                 st, why = status[r]
                 out.append(RobotStatusChanged(robot=r, status=st, reason=why, tick=tick, source=src,
                                               stamp_ns=obs.stamp_ns if obs else rs.last_stamp))
+            out.extend((goals or {}).get(r, ()))
             if r in panoramas:
                 out.append(panoramas[r].model_copy(update={"tick": tick}))
             if obs is None:

@@ -150,7 +150,9 @@ def test_bridge_frames_are_the_simulators_frames(team: tuple[Mission, Team]) -> 
         assert isinstance(a, FrameObserved) and isinstance(b, FrameObserved) and a.robot == b.robot
         assert np.array_equal(a.depth, b.depth) and np.array_equal(a.mask, b.mask)
         assert a.rgb is not None and b.rgb is not None and np.array_equal(a.rgb, b.rgb)
-        assert a.detections == b.detections and a.camera == b.camera
+        assert a.detections == b.detections
+        # the team publishes /tf_static: the bridge mounts the camera from it, where the simulator put it
+        assert b.camera.mount == "tf" and b.camera.model_copy(update={"mount": "mission"}) == a.camera
         assert abs(a.pose.x - b.pose.x) < 1e-9 and abs(a.pose.y - b.pose.y) < 1e-9 and abs(a.pose.yaw - b.pose.yaw) < 1e-9
 
 

@@ -128,17 +128,17 @@ def test_a_frame_waits_for_every_configured_stream_and_camera_info() -> None:
 # ----------------------------------------------------------------------------- pose matching
 
 
-def test_the_pose_is_the_sample_nearest_the_stamp() -> None:
+def test_the_pose_is_interpolated_between_the_samples_either_side_of_the_stamp() -> None:
     asm = _asm()
     pose(asm, "r0", T - S // 10, 10.0, 1.0)  # 100 ms before
-    pose(asm, "r0", T + S // 20, 10.0, 2.0)  # 50 ms after: nearest
+    pose(asm, "r0", T + S // 20, 10.0, 2.0)  # 50 ms after
     pose(asm, "r0", T + S // 5, 10.0, 3.0)  # 200 ms after: newest
     info(asm, "r0", 10.0)
     depth(asm, "r0", T, 10.0)
     rgb(asm, "r0", T, 10.0)
     det(asm, "r0", T, 10.0)
     obs = asm.fresh("r0", None)
-    assert obs is not None and obs.pose.x == 2.0
+    assert obs is not None and obs.pose.x == pytest.approx(1.0 + 100 / 150, abs=1e-9)  # 2/3 of the way
 
 
 def test_a_frame_waits_for_a_pose_at_or_after_its_stamp() -> None:
@@ -149,9 +149,9 @@ def test_a_frame_waits_for_a_pose_at_or_after_its_stamp() -> None:
     rgb(asm, "r0", T, 10.0)
     det(asm, "r0", T, 10.0)
     assert asm.fresh("r0", None) is None, "a pose at or after the stamp may still come"
-    pose(asm, "r0", T + S // 50, 10.05, 2.0)  # 20 ms after: nearer, and it arrived in time
+    pose(asm, "r0", T + S // 50, 10.05, 2.0)  # 20 ms after, and it arrived in time
     obs = asm.fresh("r0", None)
-    assert obs is not None and obs.pose.x == 2.0
+    assert obs is not None and obs.pose.x == pytest.approx(1.0 + 50 / 70, abs=1e-9)  # interpolated at the stamp
 
     # no pose after the stamp within pose_wait_s (0.2 s) of the frame: the nearest earlier one
     asm = _asm()
@@ -167,18 +167,18 @@ def test_a_frame_waits_for_a_pose_at_or_after_its_stamp() -> None:
     assert obs is not None and obs.pose.x == 1.0
 
 
-@pytest.mark.parametrize(("tolerance", "expected"), [(0.25, None), (0.35, 2.0)])
+@pytest.mark.parametrize(("tolerance", "expected"), [(0.25, None), (0.35, 1.0 + 500 / 800)])
 def test_poses_farther_than_the_tolerance_are_refused(tolerance: float, expected: float | None) -> None:
     asm = _asm(pose_tolerance_s=tolerance)
     pose(asm, "r0", T - S // 2, 10.0, 1.0)  # 500 ms before
-    pose(asm, "r0", T + 3 * S // 10, 10.0, 2.0)  # 300 ms after: the nearest
+    pose(asm, "r0", T + 3 * S // 10, 10.0, 2.0)  # 300 ms after: the nearer; interpolated only within tolerance
     info(asm, "r0", 10.0)
     depth(asm, "r0", T, 10.0)
     rgb(asm, "r0", T, 10.0)
     det(asm, "r0", T, 10.0)
     info(asm, "r0", 11.0)  # long past pose_wait_s
     obs = asm.fresh("r0", None)
-    assert (obs.pose.x if obs else None) == expected
+    assert (obs.pose.x if obs else None) == (pytest.approx(expected, abs=1e-9) if expected is not None else None)
 
 
 def test_poses_in_another_frame_are_dropped() -> None:
