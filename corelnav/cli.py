@@ -301,7 +301,12 @@ def log_summary(path: str, instances: bool = False, rescore: bool = False) -> di
     score its ``MissionEnded`` recorded (``outcome["rescored"]`` says so)."""
     from engine.diff import task_timeline
     from engine.events.log import log_digest
-    from engine.events.types import MissionEnded, MissionStarted, ObservationRejected
+    from engine.events.types import (
+        GoalStatusReported,
+        MissionEnded,
+        MissionStarted,
+        ObservationRejected,
+    )
     from engine.reducers import fold
     from engine.runtime import engine_outcome
 
@@ -331,6 +336,10 @@ def log_summary(path: str, instances: bool = False, rescore: bool = False) -> di
             r["count"] += 1
             if r["first"] is None:
                 r["first"] = {"tick": e.tick, "stream": e.stream, "reason": e.reason, "where": e.where}
+    goals: dict[str, Counter[str]] = {}
+    for e in events:
+        if isinstance(e, GoalStatusReported):  # what the robots' navigation stacks said of their goals
+            goals.setdefault(e.robot, Counter())[e.status + (" (superseded)" if e.superseded and e.status == "aborted" else "")] += 1
     timelines = task_timeline(events, outcome.get("score") if isinstance(outcome.get("score"), dict) else None)
     return {
         # a planner model's frontier assignments (co-navgpt): asked, applied, and why robots fell back
@@ -355,6 +364,7 @@ def log_summary(path: str, instances: bool = False, rescore: bool = False) -> di
         "event_types": dict(sorted(counts.items())),
         # messages the adapter refused, per robot: how many, and the first one's reason
         "rejected_observations": dict(sorted(rejected.items())),
+        "goal_reports": {r: dict(sorted(c.items())) for r, c in sorted(goals.items())},
         "timelines": timelines,
         **({"instances": _stories(state, timelines)} if state is not None and instances else {}),
     }
@@ -383,6 +393,8 @@ def inspect(log: str, as_json: bool, timeline: bool, rescore: bool) -> None:
         f = r["first"]
         where = f" ({f['where']})" if f["where"] else ""
         click.echo(f"  {robot}: {r['count']} message(s) refused; first at tick {f['tick']}{where}: {f['reason']}")
+    for robot, c in info["goal_reports"].items():
+        click.echo(f"  {robot}: navigation stack said " + ", ".join(f"{k} {n}" for k, n in c.items()))
     _print_outcome(info["outcome"])
     _print_planner(info.get("planner"))
     if info["outcome"].get("rescored"):

@@ -139,4 +139,9 @@ def bridge_spec(mission: Mission) -> BridgeSpec:
         raise MissionError(f"mission {mission.name}: field 'bridge.robots': unknown robot ids {unknown}")
     links = {r.id: r for r in spec.robots}
     robots = tuple(links.get(i, RobotLink(id=i)) for i in ids)
+    if spec.key_convention == "rmw_zenoh":
+        actions = [r.id for r in robots if r.topics.goal_interface == "navigate_to_pose"]
+        if actions:
+            raise MissionError(f"mission {mission.name}: field 'bridge.robots': goal_interface navigate_to_pose "
+                               f"({', '.join(actions)}) needs key_convention ros2dds (actions over rmw_zenoh are not supported)")
     return spec.model_copy(update={"robots": robots})

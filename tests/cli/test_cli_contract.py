@@ -137,12 +137,16 @@ def test_same_mission_same_digest_across_processes_and_hash_seeds(tmp_path: Path
     path = tmp_path / "m.json"
     path.write_text(json.dumps(m))
     digests = set()
+    procs = []  # both processes at once: two cores, half the wall time
     for seed in ("0", "4242"):
         env = dict(__import__("os").environ, PYTHONHASHSEED=seed)
-        proc = subprocess.run([sys.executable, "-m", "corelnav.cli", "run", str(path), "--ticks", "25", "--json", "--out", str(tmp_path / f"{seed}.mcap")],
-                              capture_output=True, text=True, cwd=ROOT, env=env)
-        assert proc.returncode == 0, proc.stderr
-        digests.add(json.loads(proc.stdout)["digest"])
+        procs.append(subprocess.Popen([sys.executable, "-m", "corelnav.cli", "run", str(path), "--ticks", "25", "--json",
+                                       "--out", str(tmp_path / f"{seed}.mcap")],
+                                      stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT, env=env))
+    for proc in procs:
+        out, err = proc.communicate(timeout=600)
+        assert proc.returncode == 0, err
+        digests.add(json.loads(out)["digest"])
     assert len(digests) == 1
 
 

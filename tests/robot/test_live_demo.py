@@ -42,3 +42,7 @@ def test_the_robot_demo_mission_runs_live_and_replays(tmp_path: Path) -> None:
     assert {e.robot for e in frames} == {"r0", "r1"}
     assert all(e.camera.mount == "tf" for e in frames)  # the team publishes /tf_static
     assert any(isinstance(e, GoalStatusReported) and e.status == "accepted" for e in events)  # goals by Nav2's action
+    info = subprocess.run([sys.executable, "-m", "corelnav.cli", "inspect", str(out), "--json"], cwd=ROOT,
+                          capture_output=True, text=True, timeout=120)
+    reports = json.loads(info.stdout)["goal_reports"]
+    assert set(reports) == {"r0", "r1"} and all(c.get("accepted", 0) >= 1 for c in reports.values())

@@ -168,15 +168,21 @@ def test_an_aborted_goal_returns_the_robot_to_the_policy_at_once_and_the_log_rep
     events, _ = read_log(out)
     reports = [e for e in events if isinstance(e, GoalStatusReported)]
     cmds = [e for e in events if isinstance(e, CommandIssued)]
-    for r in mission.robots:
-        # the first abort of the robot's current goal (the goal of its latest waypoint: an
-        # abort of a goal sent before a newer one is ``superseded`` and changes nothing)
-        ab = next(e for e in reports if e.robot == r.id and e.status == "aborted" and not e.superseded)
-        last = [c for c in cmds if c.robot == r.id and c.seq < ab.seq][-1]
-        assert last.kind == "waypoint" and last.waypoint is not None and (ab.x, ab.y) == (last.waypoint.x, last.waypoint.y)
+    checked = 0
+    for ab in (e for e in reports if e.status == "aborted" and not e.superseded):
+        # the abort of the robot's current goal: the goal of its latest waypoint (an abort of
+        # a goal sent before a newer one is ``superseded`` and changes nothing; a primitive's
+        # goal, an ``action``, holds no goal in the state)
+        sent = [c for c in cmds if c.robot == ab.robot and c.seq < ab.seq and c.kind in ("waypoint", "action")]
+        last = sent[-1] if sent else None
+        if last is None or last.kind != "waypoint" or last.waypoint is None:
+            continue
+        assert (ab.x, ab.y) == (last.waypoint.x, last.waypoint.y)
         # the very tick the abort is folded, the policy sends the robot elsewhere (replan_every is 8)
-        again = [c for c in cmds if c.robot == r.id and c.tick == ab.tick and c.seq > ab.seq and c.kind == "waypoint"]
-        assert again and (again[0].waypoint.x, again[0].waypoint.y) != (ab.x, ab.y), f"{r.id}: no new goal at tick {ab.tick}"
+        again = [c for c in cmds if c.robot == ab.robot and c.tick == ab.tick and c.seq > ab.seq and c.kind == "waypoint"]
+        assert again and (again[0].waypoint.x, again[0].waypoint.y) != (ab.x, ab.y), f"{ab.robot}: no new goal at tick {ab.tick}"
+        checked += 1
+    assert checked >= 1, "an injected abort of a waypoint's goal should have been seen"
     assert {"accepted", "executing"} <= {e.status for e in reports}
     replays(events)
 
@@ -238,3 +244,13 @@ def test_a_robot_killed_and_restarted_is_faulted_replaced_and_rejoins(tmp_path: 
     assert after.pose.distance(before.pose) < 0.3
     assert [c for c in cmds if c.robot == "r1" and c.tick >= back_tick]
     replays(events)
+
+
+def test_the_action_over_rmw_zenoh_is_refused_with_one_line() -> None:
+    from adapters.robot.config import bridge_spec
+    from engine.mission import MissionError
+
+    m = mission_for(7447, "navigate_to_pose", key_convention="rmw_zenoh")
+    with pytest.raises(MissionError, match="navigate_to_pose .* needs key_convention ros2dds"):
+        bridge_spec(m)
+    assert bridge_spec(mission_for(7447, "goal_pose", key_convention="rmw_zenoh")).key_convention == "rmw_zenoh"
