@@ -178,9 +178,11 @@ def test_an_aborted_goal_returns_the_robot_to_the_policy_at_once_and_the_log_rep
         if last is None or last.kind != "waypoint" or last.waypoint is None:
             continue
         assert (ab.x, ab.y) == (last.waypoint.x, last.waypoint.y)
-        # the very tick the abort is folded, the policy sends the robot elsewhere (replan_every is 8)
-        again = [c for c in cmds if c.robot == ab.robot and c.tick == ab.tick and c.seq > ab.seq and c.kind == "waypoint"]
-        assert again and (again[0].waypoint.x, again[0].waypoint.y) != (ab.x, ab.y), f"{ab.robot}: no new goal at tick {ab.tick}"
+        # the very tick the abort is folded, the policy decides for the robot again (replan_every
+        # is 8): another goal, or a stop when nothing is left for it; never the refused goal
+        again = [c for c in cmds if c.robot == ab.robot and c.tick == ab.tick and c.seq > ab.seq and c.kind in ("waypoint", "stop")]
+        assert again, f"{ab.robot}: no new command at tick {ab.tick} after its goal was aborted"
+        assert again[0].kind == "stop" or (again[0].waypoint.x, again[0].waypoint.y) != (ab.x, ab.y)
         checked += 1
     assert checked >= 1, "an injected abort of a waypoint's goal should have been seen"
     assert {"accepted", "executing"} <= {e.status for e in reports}
@@ -206,17 +208,19 @@ def test_without_the_rule_an_abort_waits_for_the_replan(tmp_path: Path) -> None:
 
 def test_a_robot_killed_and_restarted_is_faulted_replaced_and_rejoins(tmp_path: Path) -> None:
     port = free_port()
-    mission = mission_for(port, fault_timeout_s=2.0, tick_period_s=1.0)
+    # a tick waits up to 3 s for a silent robot, so it is faulted one or two ticks after it
+    # died, and a restarted one has a whole tick to deliver its first frame
+    mission = mission_for(port, fault_timeout_s=2.0, tick_period_s=3.0)
     mfile = tmp_path / "mission.json"
     save_mission(mission, mfile)
     r0, r1 = (RobotProcess(mfile, port, r.id) for r in mission.robots)
     marks: dict[str, int] = {}
 
     def on_tick(state: MissionState) -> None:
-        if state.tick == 8 and "killed" not in marks:
+        if state.tick == 5 and "killed" not in marks:
             r1.kill(hard=True)
             marks["killed"] = state.tick
-        if "killed" in marks and "restarted" not in marks and state.robot("r1").status == "faulted" and state.tick >= 14:
+        if "killed" in marks and "restarted" not in marks and state.robot("r1").status == "faulted" and state.tick >= 8:
             r1.start()
             marks["restarted"] = state.tick
 
@@ -230,7 +234,7 @@ def test_a_robot_killed_and_restarted_is_faulted_replaced_and_rejoins(tmp_path: 
     status = [(e.robot, e.status, e.tick) for e in events if isinstance(e, RobotStatusChanged)]
     assert [(r, s) for r, s, _ in status] == [("r1", "faulted"), ("r1", "reconnected")], status
     fault_tick, back_tick = status[0][2], status[1][2]
-    assert marks["killed"] < fault_tick <= marks["killed"] + 4  # within the fault timeout, by ticks of 1 s
+    assert marks["killed"] < fault_tick <= marks["killed"] + 3  # within the fault timeout, by ticks of up to 3 s
     assert back_tick > marks["restarted"]
     # while r1 was down the policy sent it nothing and r0 went on
     down = range(fault_tick + 1, back_tick)
