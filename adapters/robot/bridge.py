@@ -117,8 +117,6 @@ class RobotAdapter:
         self.closed = False
         #: per robot with ``goal_interface = navigate_to_pose``: its action client
         self._nav: dict[str, Any] = {}
-        #: per robot, the id of the last action goal sent (an older goal's news is ``superseded``)
-        self._latest_goal: dict[str, str] = {}
         #: what the action servers said since the last tick, per robot
         self._goal_news: dict[str, list[GoalStatusReported]] = {}
 
@@ -272,13 +270,14 @@ class RobotAdapter:
         """An action client's news (a Zenoh thread): kept for the next tick's events."""
         with self._lock:
             client = self._nav.get(u.robot)
-            latest = self._latest_goal.get(u.robot)
+            # the client's own record: it is set before the goal is sent, so even an answer
+            # that comes back before send() returns is judged against the right goal
+            latest = client.latest if client is not None else None
             ev = GoalStatusReported(robot=u.robot, goal_id=u.goal_id, status=u.status, x=u.x, y=u.y, reason=u.reason,
                                     superseded=latest is not None and latest != u.goal_id, source=f"robot:{u.robot}",
                                     stamp_ns=self._robot_stamp(u.robot) if self.ticks is not None else None)
             self._goal_news.setdefault(u.robot, []).append(ev)
-            log.info("robot %s: goal %s (%.2f, %.2f) %s: %s%s", u.robot, u.goal_id[:8], u.x, u.y, u.status, u.reason,
-                     "" if client is not None else " (client closed)")
+            log.info("robot %s: goal %s (%.2f, %.2f) %s: %s", u.robot, u.goal_id[:8], u.x, u.y, u.status, u.reason)
             self._lock.notify_all()
 
     def _callback(self, robot: str, stream: str, msgtype: str) -> Callable[[Any], None]:
@@ -341,7 +340,7 @@ class RobotAdapter:
         client = self._nav.get(robot)
         if client is not None:  # Nav2's action: a stop cancels the goal being pursued
             if moving:
-                self._latest_goal[robot] = client.send(x, y, yaw, self._robot_stamp(robot))
+                client.send(x, y, yaw, self._robot_stamp(robot))
                 rs.control += 1  # a control message like a publication (the lockstep team counts it)
             else:
                 client.cancel()

@@ -312,6 +312,7 @@ class NavigateToPoseClient:
         self._lock = threading.RLock()
         self._goals: dict[str, _ClientGoal] = {}
         self._current: str | None = None
+        self._latest: str | None = None
         self._pending: deque[GoalUpdate] = deque()
         self._delivering = False
         self._closed = False
@@ -326,7 +327,7 @@ class NavigateToPoseClient:
             if self._closed:
                 raise RuntimeError("NavigateToPoseClient.send after close()")
             g = self._goals[gid] = _ClientGoal(gid, float(x), float(y))
-            self._current = gid
+            self._current = self._latest = gid
             self._forget()
         try:
             self._query(self.keys.send_goal, payload, self.timeout_s, *self._send_goal_handlers(g))
@@ -353,6 +354,12 @@ class NavigateToPoseClient:
         """The goal being pursued; None once it reached a terminal status."""
         with self._lock:
             return self._current
+
+    @property
+    def latest(self) -> str | None:
+        """The goal sent last, ended or not (news of any other goal is of a superseded one)."""
+        with self._lock:
+            return self._latest
 
     def close(self) -> None:
         """Stop listening (idempotent). The session is the caller's; late answers are ignored."""

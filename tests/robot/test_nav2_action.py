@@ -306,6 +306,7 @@ def test_no_server_gives_rejected_with_a_timeout_reason() -> None:
         u = rec.wait_status(gid, "rejected")
         assert u.reason.startswith("no answer to send_goal within 0.5 s"), u.reason
         assert client.current is None
+        assert client.latest == gid  # ended, but still the goal sent last: its news is not a superseded goal's
         settle()
         assert rec.of(gid) == ["rejected"]
     finally:
