@@ -26,7 +26,7 @@ from corelnav import choices
 from corelnav.endings import ended_line
 from corelnav.errors import Command, UserError, signals_as_interrupt
 from corelnav.extras import require
-from corelnav.viz.live import ViewTarget, view_option, watch
+from corelnav.viz.view_option import ViewTarget, view_option
 
 
 @click.command(cls=Command)
@@ -47,6 +47,7 @@ def live(mission_path: str, out: str | None, preset: str, sets: tuple[str, ...],
     require("robot", why="Zenoh and ROS 2 messages")
     from adapters.robot.bridge import RobotAdapter, RobotBridgeError
     from corelnav.providers import build_gateway, models_info
+    from corelnav.viz.live import watch
     from engine.mission import load_mission
     from engine.policies.config import parse_set_options
     from engine.policies.presets import make_policy, prepare_mission

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from engine.events.base import Event
 from engine.events.codec import content_digest
@@ -16,8 +16,9 @@ from engine.events.types import (
     TaskClosed,
     VerificationJudged,
 )
-from engine.reducers.state import InstanceRecord
-from engine.replay import _short
+
+if TYPE_CHECKING:  # ``inspect`` imports this module: the reducers and the replay (policies) only when used
+    from engine.reducers.state import InstanceRecord
 
 
 @dataclass
@@ -48,6 +49,8 @@ def decisions(events: Sequence[Event]) -> list[Event]:
 
 def first_difference(a: Sequence[Event], b: Sequence[Event]) -> FirstDifference | None:
     """The first decision (in order) where the two runs differ, or None."""
+    from engine.replay import _short
+
     da, db = decisions(a), decisions(b)
     for i in range(max(len(da), len(db))):
         ea = da[i] if i < len(da) else None

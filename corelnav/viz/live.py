@@ -45,97 +45,35 @@ from contextlib import contextmanager
 from dataclasses import dataclass, field
 from importlib.util import find_spec
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Literal, TypeVar
+from typing import TYPE_CHECKING, Any
 from urllib.parse import quote, urlsplit
 
 import click
 
 from corelnav.errors import UserError
+from corelnav.viz.view_option import (  # re-exported: the option's part, light enough for the CLI's start-up
+    DEFAULT_PORT,
+    DEFAULT_URL,
+    LOOPBACK,
+    VIEW_HELP,
+    ViewTarget,
+    grpc_url,
+    parse_view,
+    view_option,
+)
 
 if TYPE_CHECKING:  # this module is imported by ``corelnav --help``: nothing heavy at import time
     from engine.events.base import Event
     from engine.events.types import MissionStarted
     from engine.reducers.state import MissionState
 
-LOOPBACK = "127.0.0.1"
-DEFAULT_PORT = 9876
-DEFAULT_URL = f"rerun+http://{LOOPBACK}:{DEFAULT_PORT}/proxy"
 #: bounded waits: a server to come up, a reachable viewer to accept, the last data to leave
 START_TIMEOUT_S = 20.0
 CONNECT_TIMEOUT_S = 3.0
 FLUSH_TIMEOUT_S = 15.0
 
-VIEW_HELP = (
-    "Watch the run in Rerun as it goes, fed from the logged events: "
-    "'spawn' opens a native viewer; "
-    f"'connect[=URL]' streams to a running viewer or proxy (default {DEFAULT_URL}; a bare port means 127.0.0.1:PORT); "
-    "'web' serves Rerun's web viewer and prints its URL, serving after the run until Ctrl-C. "
-    "Servers bind 127.0.0.1 only. Needs the viz extra."
-)
-
-Mode = Literal["spawn", "connect", "web"]
-F = TypeVar("F", bound=Callable[..., Any])
-
-
 class ViewError(UserError):
     """Exit 2 with one line, like every bad input of the CLI (a viewer that cannot be reached is input)."""
-
-
-@dataclass(frozen=True)
-class ViewTarget:
-    mode: Mode
-    #: the gRPC proxy URL to stream to (``connect``)
-    url: str | None = None
-
-
-def grpc_url(value: str) -> str:
-    """``rerun+http://HOST:PORT/proxy`` from a URL or a bare port; ValueError when it is neither."""
-    v = value.strip()
-    if v.isdigit():
-        port = int(v)
-        if not 0 < port < 65536:
-            raise ValueError(f"port {v} out of range")
-        return f"rerun+http://{LOOPBACK}:{port}/proxy"
-    parts = urlsplit(v)
-    if parts.scheme not in ("rerun", "rerun+http", "rerun+https"):
-        raise ValueError(f"expected a rerun://, rerun+http:// or rerun+https:// URL or a port, got {value!r}")
-    try:
-        port_ok = parts.port is not None or parts.scheme != "rerun+http"  # rerun:// is rerun+https://, port 443
-    except ValueError:
-        port_ok = False
-    if not parts.hostname or not port_ok:
-        raise ValueError(f"{value!r}: expected HOST:PORT")
-    if parts.path.rstrip("/") != "/proxy":
-        raise ValueError(f"{value!r}: the path must be /proxy")
-    return v
-
-
-def parse_view(value: str) -> ViewTarget:
-    v = value.strip()
-    if v in ("spawn", "web"):
-        return ViewTarget(v)  # type: ignore[arg-type]
-    if v == "connect":
-        return ViewTarget("connect", DEFAULT_URL)
-    if v.startswith("connect="):
-        return ViewTarget("connect", grpc_url(v.split("=", 1)[1]))
-    raise ValueError(f"expected spawn, connect, connect=URL or web, got {value!r}")
-
-
-class ViewModeType(click.ParamType):
-    name = "mode"
-
-    def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> ViewTarget:
-        if isinstance(value, ViewTarget):
-            return value
-        try:
-            return parse_view(str(value))
-        except ValueError as e:
-            self.fail(str(e), param, ctx)
-
-
-def view_option(f: F) -> F:
-    """The ``--view MODE`` option of ``run`` and ``live`` (value: a :class:`ViewTarget` or None)."""
-    return click.option("--view", "view", type=ViewModeType(), default=None, metavar="MODE", help=VIEW_HELP)(f)
 
 
 # ----------------------------------------------------------------------------- the listener

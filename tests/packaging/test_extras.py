@@ -34,17 +34,23 @@ from corelnav.cli import main
 try:
     main(args, prog_name="corelnav")
 finally:
-    loaded = sorted(m for m in {n.split(".")[0] for n, mod in list(sys.modules.items()) if mod is not None})
+    loaded = sorted(n for n, mod in list(sys.modules.items()) if mod is not None)
     print(json.dumps(loaded), file=sys.stderr)
 """
 
 
-def _corelnav(args: list[str], block: tuple[str, ...] = (), cwd: Path = ROOT) -> tuple[int, str, str, set[str]]:
-    """Run ``corelnav ARGS`` with ``block`` unimportable; also return the top-level modules it loaded."""
+def _corelnav_modules(args: list[str], block: tuple[str, ...] = (), cwd: Path = ROOT) -> tuple[int, str, str, set[str]]:
+    """Run ``corelnav ARGS`` with ``block`` unimportable; also return every module it loaded (dotted names)."""
     proc = subprocess.run([sys.executable, "-c", _SHIM, json.dumps(list(block)), json.dumps(args)],
                           capture_output=True, text=True, cwd=cwd)
     *err, loaded = proc.stderr.rstrip("\n").split("\n")
     return proc.returncode, proc.stdout, "\n".join(err), set(json.loads(loaded))
+
+
+def _corelnav(args: list[str], block: tuple[str, ...] = (), cwd: Path = ROOT) -> tuple[int, str, str, set[str]]:
+    """Run ``corelnav ARGS`` with ``block`` unimportable; also return the top-level modules it loaded."""
+    rc, out, err, loaded = _corelnav_modules(args, block, cwd)
+    return rc, out, err, {n.split(".")[0] for n in loaded}
 
 
 @pytest.mark.parametrize(
@@ -65,6 +71,54 @@ def test_reading_commands_import_no_extra(args: list[str]) -> None:
     assert not loaded & set(HEAVY), f"corelnav {args[0]} imported {sorted(loaded & set(HEAVY))}"
     if args[0] in ("--help", "--version"):  # startup stays cheap: no policy, no image codec
         assert not loaded & {"scipy", "cv2", "pydantic"}, sorted(loaded & {"scipy", "cv2", "pydantic"})
+
+
+#: what start-up of a reading command must not pay for (issue 12: <= 0.3 s of imports):
+#: the reducers and the policies (scipy), the runtime and the live viewer (sockets, subprocesses)
+NOT_FOR_READING = ("scipy", "engine.reducers", "engine.replay", "engine.runtime", "engine.policies.base",
+                   "engine.policies.presets", "corelnav.providers", "corelnav.backends", "corelnav.viz.live", "adapters")
+
+
+def _within(loaded: set[str], names: tuple[str, ...]) -> list[str]:
+    return sorted(n for n in loaded if any(n == m or n.startswith(m + ".") for m in names))
+
+
+@pytest.mark.parametrize(
+    ("args", "allowed"),
+    [
+        (["--help"], ()),
+        (["inspect", str(LOG_B)], ()),  # an intact log: its MissionEnded has the outcome, nothing is folded
+        (["inspect", str(LOG_A), "--json"], ()),
+        (["diff", str(LOG_A), str(LOG_B), "--json"], ("engine.replay",)),  # replay's _short, not its reducers
+    ],
+    ids=["help", "inspect", "inspect-json", "diff"],
+)
+def test_reading_commands_load_no_fold_no_policy_no_viewer(args: list[str], allowed: tuple[str, ...]) -> None:
+    rc, _out, err, loaded = _corelnav_modules(args)
+    assert rc == 0, err
+    assert not (found := _within(loaded, tuple(m for m in NOT_FOR_READING if m not in allowed))), \
+        f"corelnav {args[0]} imported {found}"
+    if args[0] == "--help":
+        assert not loaded & {"socket", "subprocess", "numpy", "mcap"}, sorted(loaded & {"socket", "subprocess", "numpy", "mcap"})
+
+
+def test_the_image_codec_loads_only_for_png_payloads() -> None:
+    """cv2 (slow to import) only when a PNG is decoded or encoded, never for raw arrays; the
+    golden logs hold PNG frames, so reading one does load it (the check sees the import)."""
+    code = """
+import sys
+import numpy as np
+from engine.events.codec import decode_array, encode_array
+from engine.events.log import read_log
+raw = encode_array(np.arange(6, dtype=np.float32).reshape(2, 3))
+assert raw["encoding"] == "raw" and decode_array(raw).shape == (2, 3)
+print("cv2" in sys.modules)
+read_log(sys.argv[1])
+print("cv2" in sys.modules)
+"""
+    proc = subprocess.run([sys.executable, "-c", code, str(LOG_B)], capture_output=True, text=True, cwd=ROOT)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.split() == ["False", "True"]
 
 
 def test_base_commands_work_with_every_extra_blocked(tmp_path: Path) -> None:
