@@ -16,11 +16,16 @@ the robot and what was expected:
   30 degrees and not the position, a stop does not move (checked on ``pose_gt`` where the
   adapter reports it, from the mission's start poses; reported poses may drift, so they
   are not checked);
-* events survive a JSON round trip, and ``close()`` may be called twice.
+* events survive a JSON round trip, and ``close()`` may be called twice;
+* **snapshot/restore** (adapters that have them, ``engine.adapter.Snapshottable``): at
+  every few ticks the snapshot survives a JSON round trip, and a fresh adapter restored
+  from it returns exactly the original's events for every later tick of the script (what
+  lets a what-if fork restore the simulator instead of re-simulating its prefix).
 """
 
 from __future__ import annotations
 
+import json
 import math
 from collections.abc import Callable, Sequence
 
@@ -246,6 +251,59 @@ def _check_batches(name: str, mission: Mission, batches: Sequence[Sequence[Event
                     raise _fail(f"tick {tick} {r}: a panorama command produced no PanoramaCaptured")
 
 
+def _digests(events: Sequence[Event]) -> list[str]:
+    return [content_digest(e.content()).hexdigest() for e in events]
+
+
+def snapshot_script(mission: Mission, tick: int) -> list[CommandIssued]:
+    """Commands that leave state between ticks: a waypoint 1 m away every sixth tick and no
+    other motion until the next (the path is followed across snapshots), and a panorama
+    every other tick (objects seen again while a tracker remembers them)."""
+    out = []
+    for i, r in enumerate(mission.robots):
+        k = (tick + i) % 6
+        if k == 1:
+            x, y = r.start.x + 1.0 * math.cos(r.start.yaw + tick), r.start.y + 1.0 * math.sin(r.start.yaw + tick)
+            out.append(CommandIssued(robot=r.id, kind="waypoint", waypoint=Waypoint(x=x, y=y, yaw=r.start.yaw),
+                                     path=((x, y),), tick=tick))
+        elif k % 2 == 0:
+            out.append(CommandIssued(robot=r.id, kind="panorama", tick=tick))
+    return out
+
+
+def check_snapshots(make_adapter: Callable[[], Adapter], mission: Mission, ticks: int = 12, every: int = 3) -> None:
+    """A restored adapter continues exactly like the original (skipped without ``snapshot``)."""
+    original = make_adapter()
+    if not callable(getattr(original, "snapshot", None)) or not callable(getattr(original, "restore", None)):
+        return
+    original.start(mission)
+    snaps: dict[int, dict[str, object]] = {}
+    later: dict[int, list[str]] = {}
+    for t in range(1, ticks + 1):
+        later[t] = _digests(original.execute(snapshot_script(mission, t), t))
+        if t % every == 0 and t < ticks:
+            try:
+                snap = original.snapshot()  # type: ignore[attr-defined]
+            except NotImplementedError:
+                return  # a wrapper around an adapter without snapshots
+            snaps[t] = json.loads(json.dumps(snap))  # what a snapshot file holds
+            if snaps[t] != snap:
+                raise _fail(f"snapshot at tick {t} does not survive a JSON round trip")
+    original.close()
+    for k, snap in snaps.items():
+        restored = make_adapter()
+        try:
+            restored.restore(mission, snap)  # type: ignore[attr-defined]
+        except ValueError as e:
+            raise _fail(f"restore refused the adapter's own snapshot of tick {k}: {e}") from e
+        for t in range(k + 1, ticks + 1):
+            got = _digests(restored.execute(snapshot_script(mission, t), t))
+            if got != later[t]:
+                raise _fail(f"restored from the snapshot at tick {k}: tick {t} differs from the original's "
+                            f"({len(got)} events, the original {len(later[t])})")
+        restored.close()
+
+
 def check_adapter(make_adapter: Callable[[], Adapter], mission: Mission, ticks: int = 20) -> None:
     """Raise ``AssertionError`` with a clear message if the adapter breaks the contract."""
     name, a = _run(make_adapter, mission, ticks)
@@ -263,3 +321,4 @@ def check_adapter(make_adapter: Callable[[], Adapter], mission: Mission, ticks: 
                 raise _fail(
                     f"not deterministic: tick {tick} event {k} ({type(ea).__name__}) differs between two fresh adapters"
                 )
+    check_snapshots(make_adapter, mission, min(ticks, 12))

@@ -98,6 +98,8 @@ OCCLUDER_MARGIN_REL = 0.1
 #: a false-positive blob needs at least this many undetected pixels
 FP_MIN_PX = 4
 MAX_LOCAL_ID = 65535
+#: bump when ``snapshot()``'s record or what the model keeps between ticks changes
+SNAPSHOT_FORMAT = 1
 
 
 class PerceptionSpec(Frozen):
@@ -353,6 +355,44 @@ class PerceivedAdapter:
 
     def close(self) -> None:
         self.inner.close()
+
+    # -- snapshot / restore (engine.adapter.Snapshottable), where the inner adapter has them
+    def snapshot(self) -> dict[str, Any]:
+        """The inner adapter's snapshot and each robot's tracker and odometry error.
+
+        The noise itself needs no state: every draw comes from a Generator seeded by
+        (seed, stage, robot, tick, view), so a restored adapter draws the same.
+        """
+        take = getattr(self.inner, "snapshot", None)
+        if take is None:
+            raise NotImplementedError(f"{type(self.inner).__name__} has no snapshot")
+        inner = take()
+        robots = {
+            rid: {"lo": rb.lo, "hi": rb.hi, "next_id": rb.next_id, "wrapped": rb.wrapped,
+                  "tracks": [[k, lid, last] for k, (lid, last) in sorted(rb.tracks.items())],
+                  "drift": list(rb.drift), "drift_dir": rb.drift_dir, "drift_sign": rb.drift_sign, "extrinsic": list(rb.extrinsic)}
+            for rid, rb in self._robots.items()
+        }
+        return {"adapter": "perceived", "format": SNAPSHOT_FORMAT, "spec": self.spec.model_dump(mode="json"), "seed": self.seed,
+                "robots": robots, "inner": inner}
+
+    def restore(self, mission: Mission, snap: dict[str, Any]) -> None:
+        if snap.get("adapter") != "perceived" or snap.get("format") != SNAPSHOT_FORMAT:
+            raise ValueError("not a snapshot of this perception model's version")
+        if snap.get("spec") != self.spec.model_dump(mode="json"):
+            raise ValueError("the snapshot was taken with another perception spec")
+        self._reset(mission)
+        if snap.get("seed") != self.seed or set(snap.get("robots", {})) != set(self._robots):
+            raise ValueError("the snapshot's perception seed or robots are not the mission's")
+        self.inner.restore(mission, snap["inner"])
+        for rid, r in snap["robots"].items():
+            self._robots[rid] = _Robot(
+                lo=int(r["lo"]), hi=int(r["hi"]), next_id=int(r["next_id"]), wrapped=bool(r["wrapped"]),
+                tracks={int(k): (int(lid), int(last)) for k, lid, last in r["tracks"]},
+                drift=(float(r["drift"][0]), float(r["drift"][1]), float(r["drift"][2])), drift_dir=float(r["drift_dir"]),
+                drift_sign=float(r["drift_sign"]),
+                extrinsic=(float(r["extrinsic"][0]), float(r["extrinsic"][1]), float(r["extrinsic"][2])),
+            )
 
     # -- state
     def _reset(self, mission: Mission) -> None:

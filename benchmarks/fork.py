@@ -1,154 +1,169 @@
-"""How fast can ``whatif`` start a fork at the last tick of a 600-tick two-robot log?
+"""How fast does ``corelnav whatif`` reach its first new decision on a 600-tick two-robot log?
 
-Generates (or takes, ``--log``) a two-robot ``mixed`` mission run for ``--ticks`` ticks
-with the hash embedder (if the mission ends earlier, its last tick is used) and times
+Records (or takes, ``--log``) a two-robot ``mixed`` mission with ``corelnav run`` for
+``--ticks`` ticks (hash embedder), exactly as a user would: the run writes its snapshots
+beside the log (``LOG.snap/``, every 10 ticks). Then, for each fork tick (50, 300 and the
+last by default), it runs ``corelnav whatif LOG --from-tick K --ticks 1 --json`` in a fresh
+process ``--samples`` times (after one warm-up) and reports, median over the samples:
 
-* ``read_s``             read_log (decodes every PNG frame and depth image),
-* ``read_json_only_s``   the same messages parsed as JSON without array decoding or
-                         model validation: the floor a lazily-decoding reader could reach,
-* ``digest_s``           the content digest of the whole log (what snapshot keys cost),
-* ``rebuild_scratch_s``  fold of the fork prefix from scratch,
-* ``rebuild_cold_s``     the same through ``engine.snapshots`` with an empty cache (writes it),
-* ``rebuild_warm_s``     ... with the cache filled (the second ``whatif`` on this log),
-* ``first_decision_s``   ``policy.decide`` on the rebuilt state (the fork's first decision),
-* ``fork_start_s``       rebuild_warm_s + first_decision_s: the target is <= 1 s,
-* ``whatif_now_s``       ``engine.whatif.whatif`` end to end as wired today (re-simulates
-                         the prefix in the adapter and re-records every prefix event),
-* ``adapter_replay_s``   the adapter part of that: replaying the prefix's commands.
+* ``first_decision_s``  process launch to the fork's first decision (the issue's figure:
+                        <= 1 s): interpreter start, imports, reading the log, the fork start;
+* ``in_command_s``      the same from the start of the command's body (its imports included);
+* ``fork_start_s``      the fork's own start (``engine.whatif``: snapshot, fold and
+                        re-simulation of the ticks after it, prefix copy), and its parts;
+* ``in_process_s``      ``engine.whatif.whatif`` called again in this process (imports and
+                        caches warm: a session that scrubs a timeline), to the first decision.
+
+Also the cost of writing snapshots during ``run`` (the run's wall time with and without
+them, ``--no-overhead`` skips the second run) and their size on disk. Python may not
+write bytecode in this environment (``PYTHONDONTWRITEBYTECODE``); the timed processes get
+a bytecode cache of their own, as an installed corelnav has.
 
 Prints a few lines and the figures as JSON last.
 
-    .venv/bin/python benchmarks/fork.py [--ticks 600] [--seed 0] [--log LOG] [--keep DIR]
+    .venv/bin/python benchmarks/fork.py [--ticks 600] [--seed 0] [--log LOG] [--samples 3] [--no-overhead]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import shutil
+import statistics
+import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 from typing import Any
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from engine.events.log import log_digest, read_log  # noqa: E402
-from engine.events.types import CommandIssued, MissionStarted  # noqa: E402
-from engine.hashing import state_hash  # noqa: E402
-from engine.snapshots import prefix_end, rebuild, snapshot_dir  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+ENTRY = Path(sys.executable).parent / "corelnav"
 
 
-def make_log(out: Path, ticks: int, seed: int) -> Path:
+def _env(cache: Path) -> dict[str, str]:
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+    env["PYTHONPYCACHEPREFIX"] = str(cache)
+    return env
+
+
+def make_mission(work: Path, seed: int) -> Path:
     from adapters.sim.episodes import generate_suite
-    from corelnav.backends import make_adapter
-    from corelnav.providers import build_gateway, models_info
-    from engine.policies.presets import make_policy, prepare_mission
-    from engine.runtime import run_mission
 
     mission = generate_suite("mixed", 1, seed, n_robots=2)[0]
     mission = mission.model_copy(update={"models": mission.models.model_copy(update={"embedder": "hash"})})
-    policy = make_policy("corelnav")
-    mission = prepare_mission(mission, policy.config)
-    run_mission(mission, make_adapter(mission), policy, build_gateway(mission.models), out=out, ticks=ticks,
-                models_info=models_info(mission.models))
-    return out
+    path = work / "mission.json"
+    path.write_text(mission.model_dump_json())
+    return path
 
 
-def read_json_only(path: Path) -> int:
-    from mcap.reader import make_reader
-
-    n = 0
-    with open(path, "rb") as f:
-        for _s, _c, m in make_reader(f).iter_messages():
-            json.loads(m.data)
-            n += 1
-    return n
-
-
-def timed(fn: Any) -> tuple[Any, float]:
+def run_log(mission: Path, out: Path, ticks: int, env: dict[str, str], snapshot_every: int = 10) -> float:
     t = time.perf_counter()
-    out = fn()
-    return out, time.perf_counter() - t
+    subprocess.run([str(ENTRY), "run", str(mission), "--out", str(out), "--ticks", str(ticks), "--snapshot-every", str(snapshot_every),
+                    "--json"], check=True, env=env, capture_output=True, cwd=ROOT)
+    return time.perf_counter() - t
+
+
+def fork_once(log: Path, tick: int, out: Path, env: dict[str, str]) -> dict[str, Any]:
+    launched = time.time()
+    p = subprocess.run([str(ENTRY), "whatif", str(log), "--from-tick", str(tick), "--ticks", "1", "--out", str(out), "--json"],
+                       env=env, capture_output=True, text=True, cwd=ROOT)
+    if p.returncode != 0:
+        raise SystemExit(f"whatif at tick {tick} failed ({p.returncode}): {p.stderr.strip()[-400:]}")
+    info = json.loads(p.stdout.strip().splitlines()[-1])
+    timing = dict(info["timing"])
+    timing["first_decision_process_s"] = timing["first_decision_unix"] - launched
+    timing["same_digest_as_parent_prefix"] = info["first_difference"] is None or info["first_difference"]["tick_a"] >= tick
+    return timing
+
+
+def in_process(log: Path, tick: int, out: Path) -> float:
+    from corelnav.backends import make_adapter
+    from corelnav.providers import build_gateway
+    from engine.events.rawlog import read_raw
+    from engine.mission import mission_from_dict
+    from engine.policies.presets import policy_from_log
+    from engine.snapshots import SnapshotStore, snapshot_dir
+    from engine.whatif import whatif
+
+    t0 = time.perf_counter()
+    first: list[float] = []
+    raw = read_raw(log)
+    start = raw.event(0)
+    mission = mission_from_dict(start.mission)  # type: ignore[attr-defined]
+    gateway = build_gateway(mission.models, mode="whatif", recorded=raw.where(["ModelResponded"]))
+    policy = policy_from_log(start.preset, start.policy)  # type: ignore[attr-defined]
+    whatif(raw, tick, policy, make_adapter, gateway, out, parent_path=str(log), snapshots=SnapshotStore(snapshot_dir(log)), ticks=1,
+           on_tick=lambda _s: first.append(time.perf_counter() - t0) if not first else None)
+    return first[0]
+
+
+def _median(rows: list[dict[str, Any]], key: str) -> float:
+    return round(statistics.median(float(r[key]) for r in rows), 3)
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--ticks", type=int, default=600)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--log", type=Path, default=None, help="use this log instead of generating one")
-    ap.add_argument("--keep", type=Path, default=None, help="keep the generated log and snapshots here")
-    ap.add_argument("--skip-whatif", action="store_true", help="do not time today's engine.whatif end to end")
+    ap.add_argument("--log", type=Path, default=None, help="fork this log (its LOG.snap/ as it is) instead of recording one")
+    ap.add_argument("--at", type=int, nargs="*", default=None, help="fork ticks (default: 50, 300 and the last)")
+    ap.add_argument("--samples", type=int, default=3)
+    ap.add_argument("--no-overhead", action="store_true", help="skip the run without snapshots (their cost during run)")
     args = ap.parse_args()
 
-    from corelnav.backends import make_adapter
-    from corelnav.providers import build_gateway
-    from engine.events.types import ModelResponded
-    from engine.mission import mission_from_dict
-    from engine.policies.presets import policy_from_log
-    from engine.whatif import last_tick, whatif
+    from engine.events.rawlog import read_raw
+    from engine.snapshots import snapshot_dir
+    from engine.whatif import raw_last_tick
 
-    work = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="corelnav-fork-"))
-    work.mkdir(parents=True, exist_ok=True)
-    result: dict[str, Any] = {}
+    work = Path(tempfile.mkdtemp(prefix="corelnav-fork-"))
+    env = _env(work / "pycache")
+    result: dict[str, Any] = {"benchmark": "fork", "cores": os.cpu_count(), "samples": args.samples}
     try:
-        if args.log is not None:
-            log = args.log
+        if args.log is None:
+            mission = make_mission(work, args.seed)
+            log = work / "parent.mcap"
+            result["run_s"] = round(run_log(mission, log, args.ticks, env), 2)
+            if not args.no_overhead:
+                result["run_without_snapshots_s"] = round(run_log(mission, work / "bare.mcap", args.ticks, env, 0), 2)
         else:
-            log, gen_s = timed(lambda: make_log(work / "fork-bench.mcap", args.ticks, args.seed))
-            result["generate_s"] = round(gen_s, 3)
-        (events, _report), read_s = timed(lambda: read_log(log))
-        n_json, json_s = timed(lambda: read_json_only(log))
-        _, digest_s = timed(lambda: log_digest(events))
-        start = events[0]
-        assert isinstance(start, MissionStarted)
-        k = last_tick(events)
-        n = prefix_end(events, k)
-        cache = work / snapshot_dir(log).name  # never the user's own LOG.snap: it is emptied first
-        shutil.rmtree(cache, ignore_errors=True)
-        scratch, scratch_s = timed(lambda: rebuild(events, n))
-        cold, cold_s = timed(lambda: rebuild(events, n, cache))
-        warm, warm_s = timed(lambda: rebuild(events, n, cache))
-        same = state_hash(scratch.state) == state_hash(cold.state) == state_hash(warm.state)
-        policy = policy_from_log(start.preset, start.policy)
-        decisions, decide_s = timed(lambda: policy.decide(warm.state).events)
-        result.update({
-            "log": str(log), "events": len(events), "json_messages": n_json, "robots": len(start.mission["robots"]),
-            "fork_tick": k, "prefix_events": n, "read_s": round(read_s, 3), "read_json_only_s": round(json_s, 3),
-            "digest_s": round(digest_s, 3), "rebuild_scratch_s": round(scratch_s, 3), "rebuild_cold_s": round(cold_s, 3),
-            "rebuild_warm_s": round(warm_s, 3), "warm_from_snapshot_events": warm.from_snapshot, "first_decision_s": round(decide_s, 3),
-            "first_decisions": len(decisions), "fork_start_s": round(warm_s + decide_s, 3), "same_state": same,
-            "snapshot_files": len(list(cache.glob("*.pkl"))), "snapshot_mb": round(sum(p.stat().st_size for p in cache.glob("*.pkl")) / 2**20, 1),
-        })
-        if not args.skip_whatif:
-            mission = mission_from_dict(start.mission)
-            prefix_cmds = [e for e in events[:n] if isinstance(e, CommandIssued)]
-
-            def replay_adapter() -> None:
-                a = make_adapter(mission)
-                list(a.start(mission))
-                by_tick: dict[int, list[CommandIssued]] = {}
-                for c in prefix_cmds:
-                    by_tick.setdefault(c.tick, []).append(c)
-                for t in range(1, k + 1):
-                    a.execute(by_tick.get(t - 1, []), t)
-                a.close()
-
-            _, adapter_s = timed(replay_adapter)
-            recorded = [e for e in events if isinstance(e, ModelResponded)]
-            gw = build_gateway(mission.models, mode="whatif", recorded=recorded)
-            _, whatif_s = timed(lambda: whatif(events, k, policy, make_adapter, gw, work / "fork.mcap", parent_path=str(log)))
-            result.update({"adapter_replay_s": round(adapter_s, 3), "whatif_now_s": round(whatif_s, 3)})
+            log = args.log
+        raw = read_raw(log)
+        last = raw_last_tick(raw)
+        snap = snapshot_dir(log)
+        files = [p for p in snap.rglob("*") if p.is_file()]
+        result.update(log_mb=round(log.stat().st_size / 2**20, 2), events=len(raw.messages), last_tick=last,
+                      robots=len(raw.event(0).mission["robots"]),  # type: ignore[attr-defined]
+                      snapshots=len(list(snap.glob("*.json"))), snapshot_mb=round(sum(p.stat().st_size for p in files) / 2**20, 2))
+        ticks = args.at if args.at else [t for t in (50, 300) if t < last] + [last]
+        per_tick: dict[str, Any] = {}
+        for k in ticks:
+            fork_once(log, k, work / "warm.mcap", env)  # warm-up: OS file cache, bytecode cache
+            rows = [fork_once(log, k, work / f"f{k}-{i}.mcap", env) for i in range(args.samples)]
+            in_proc = [in_process(log, k, work / f"p{k}-{i}.mcap") for i in range(args.samples)]
+            per_tick[str(k)] = {
+                "first_decision_s": _median(rows, "first_decision_process_s"),
+                "in_command_s": _median(rows, "first_decision_s"),
+                "fork_start_s": _median(rows, "start_s"),
+                "parts_s": {p: _median(rows, p) for p in ("snapshot_s", "fold_and_resimulate_s", "copy_prefix_s")},
+                "snapshot_tick": rows[0]["snapshot_tick"], "folded_events": rows[0]["folded_events"],
+                "resimulated_ticks": rows[0]["resimulated_ticks"],
+                "in_process_s": round(statistics.median(in_proc), 3),
+            }
+        result["forks"] = per_tick
+        result["worst_first_decision_s"] = max(v["first_decision_s"] for v in per_tick.values())
+        result["target_s"] = 1.0
     finally:
-        if args.keep is None:
-            shutil.rmtree(work, ignore_errors=True)
-    print(f"log: {result['events']} events, fork at tick {result['fork_tick']} ({result['robots']} robots)")
-    print(f"read {result['read_s']} s (JSON only {result['read_json_only_s']} s), digest {result['digest_s']} s")
-    print(f"rebuild: scratch {result['rebuild_scratch_s']} s, cold cache {result['rebuild_cold_s']} s, warm {result['rebuild_warm_s']} s")
-    print(f"fork start (warm rebuild + first decision): {result['fork_start_s']} s")
-    if "whatif_now_s" in result:
-        print(f"whatif as wired today: {result['whatif_now_s']} s (adapter replay {result['adapter_replay_s']} s)")
+        shutil.rmtree(work, ignore_errors=True)
+    print(f"log: {result['events']} events, ticks 0..{result['last_tick']}, {result['robots']} robots, {result['log_mb']} MB; "
+          f"{result['snapshots']} snapshots, {result['snapshot_mb']} MB")
+    if "run_without_snapshots_s" in result:
+        print(f"run: {result['run_s']} s with snapshots, {result['run_without_snapshots_s']} s without")
+    for k, v in result["forks"].items():
+        print(f"fork at {k}: first decision {v['first_decision_s']} s after launch ({v['in_command_s']} s in the command, "
+              f"fork start {v['fork_start_s']} s from the snapshot at {v['snapshot_tick']}); in process {v['in_process_s']} s")
     print(json.dumps(result, sort_keys=True))
 
 

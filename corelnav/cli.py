@@ -21,14 +21,15 @@ from corelnav import choices
 from corelnav.endings import ended_line
 from corelnav.errors import CheckFailed, Group, UserError, interruptible
 from corelnav.extras import require
-from corelnav.viz.live import ViewTarget, view_option, watch
+from corelnav.viz.view_option import ViewTarget, view_option
 
 if TYPE_CHECKING:
     from engine.mission import Mission
 
 # Imports of the engine and the adapters are inside the commands: ``corelnav --help``
 # loads none of them, and no command loads what only another needs (an optional extra
-# above all; see corelnav/extras.py and tests/packaging).
+# above all; see corelnav/extras.py and tests/packaging). The same for the live viewer:
+# ``--view`` is defined by corelnav.viz.view_option, corelnav.viz.live loads in ``run``.
 
 LOG_FORMAT = "%(asctime)s %(levelname)s %(name)s: %(message)s"
 _LEVELS = (logging.WARNING, logging.INFO, logging.DEBUG)
@@ -237,6 +238,8 @@ def _quality_lines(score: dict[str, Any]) -> list[str]:
               help="Policy setting on top of the preset, e.g. joint.w_u=1.5 (repeatable).")
 @protocol_option
 @click.option("--ticks", type=int, default=None, help="Tick budget (at most the mission's).")
+@click.option("--snapshot-every", "snapshot_every", type=click.IntRange(min=0), default=10, show_default=True,
+              help="Write a state snapshot beside the log (LOG.snap/) every N ticks, so that `whatif` starts fast; 0: none.")
 @click.option("--strict", is_flag=True, help="Exit 1 unless the mission succeeded.")
 @click.option("--json", "as_json", is_flag=True,
               help="Print one JSON object: log, digest, ticks, reason, outcome.")
@@ -244,14 +247,16 @@ def _quality_lines(score: dict[str, Any]) -> list[str]:
 @llm_options
 @interruptible
 def run(mission_path: str, out: str | None, seed: int | None, preset: str, sets: tuple[str, ...], protocol: str | None, ticks: int | None,
-        strict: bool, as_json: bool, view: ViewTarget | None, llm_url: str | None, llm_key_env: str | None, llm_model: str | None) -> None:
+        snapshot_every: int, strict: bool, as_json: bool, view: ViewTarget | None, llm_url: str | None, llm_key_env: str | None, llm_model: str | None) -> None:
     """Run MISSION live (simulator by default) and record its log."""
     from corelnav.backends import make_adapter
     from corelnav.providers import build_gateway, llm_for_run, models_info
+    from corelnav.viz.live import watch
     from engine.mission import load_mission
     from engine.outputs import check_output, safe_stem
     from engine.policies.presets import make_policy, prepare_mission
     from engine.runtime import run_mission
+    from engine.snapshots import SnapshotStore, snapshot_dir
 
     mission = load_mission(mission_path)
     if mission.backend == "robot":
@@ -273,9 +278,13 @@ def run(mission_path: str, out: str | None, seed: int | None, preset: str, sets:
     mission, llm = llm_for_run(mission, llm_url, llm_key_env, llm_model)
     gateway = build_gateway(mission.models, llm=llm)  # before the adapter: a bad key is bad input, nothing to undo
     adapter = make_adapter(mission)
+    store = SnapshotStore(snapshot_dir(out_path)) if snapshot_every > 0 else None
+    if store is not None:
+        store.clear()  # an earlier run's, keyed by another file's bytes: never used, only in the way
     with watch(view) as viewer:  # --view: a listener on the recorded events, closed however the run ends
         result = run_mission(mission, adapter, policy, gateway, out=out_path, ticks=ticks, models_info=models_info(mission.models),
-                             listeners=viewer.listeners, on_tick=viewer.on_tick, inputs=[mission_path])
+                             listeners=viewer.listeners, on_tick=viewer.on_tick, inputs=[mission_path], snapshots=store,
+                             snapshot_every=snapshot_every)
     score = result.outcome.get("score") or {}
     if as_json:
         click.echo(json.dumps({"log": out_path, "digest": result.digest, "ticks": result.ticks + 1, "last_tick": result.ticks,
@@ -307,16 +316,20 @@ def log_summary(path: str, instances: bool = False, rescore: bool = False) -> di
         MissionStarted,
         ObservationRejected,
     )
-    from engine.reducers import fold
-    from engine.runtime import engine_outcome
 
     events, report = _load_log(path)
     start: MissionStarted = events[0]
     end = events[-1] if isinstance(events[-1], MissionEnded) else None
-    state = fold(events) if end is None or instances or rescore else None  # folded once, if at all
+    state = None
+    if end is None or instances or rescore:  # folded once, if at all (the reducers are imported only then)
+        from engine.reducers import fold
+
+        state = fold(events)
     if end is not None:
         outcome = dict(end.outcome)
     else:
+        from engine.runtime import engine_outcome
+
         assert state is not None
         outcome = engine_outcome(state)
     if end is None or rescore:
@@ -647,33 +660,36 @@ def _replays_parent(events: list[Any], policy: Any) -> bool:
               help="Preset of the fork. Default: the logged one.")
 @click.option("--set", "sets", multiple=True, metavar="KEY=VALUE", help="Policy setting of the fork (repeatable).")
 @click.option("--out", "out", required=True, type=click.Path(dir_okay=False), help="Log of the fork to write (.mcap).")
+@click.option("--ticks", type=click.IntRange(min=0), default=None, help="Continue at most this many ticks after --from-tick.")
 @click.option("--json", "as_json", is_flag=True,
-              help="Print one JSON object: log, digest, parent_digest, outcome, parent_outcome, first_difference ...")
+              help="Print one JSON object: log, digest, parent_digest, outcome, parent_outcome, first_difference, timing ...")
 @llm_options
 @interruptible
-def whatif(log: str, from_tick: int, preset: str | None, sets: tuple[str, ...], out: str, as_json: bool,
+def whatif(log: str, from_tick: int, preset: str | None, sets: tuple[str, ...], out: str, ticks: int | None, as_json: bool,
            llm_url: str | None, llm_key_env: str | None, llm_model: str | None) -> None:
     """Fork LOG at --from-tick and continue closed-loop with another policy.
 
-    New LLM requests go to the endpoint the user configures (--llm-url, $CORELNAV_LLM_URL,
-    ~/.config/corelnav/models.toml), never to one the log names.
+    The fork starts from the newest snapshot beside LOG (LOG.snap/, written by `run`)
+    at or before --from-tick. New LLM requests go to the endpoint the user configures
+    (--llm-url, $CORELNAV_LLM_URL, ~/.config/corelnav/models.toml), never to one the log names.
     """
+    began = time.perf_counter()
     from corelnav.backends import make_adapter
     from corelnav.providers import build_gateway, llm_for_log, llm_roles, models_info, with_llm
     from engine.diff import first_difference, outcome_of
-    from engine.events.log import log_digest, read_log
-    from engine.events.types import ModelResponded
+    from engine.events.log import digest_of
+    from engine.events.rawlog import RawLogUnavailable, read_raw
     from engine.policies.config import apply_overrides
     from engine.policies.presets import make_policy, policy_from_log
-    from engine.snapshots import snapshot_dir
-    from engine.whatif import ForkError
+    from engine.snapshots import SnapshotStore, snapshot_dir
+    from engine.whatif import ForkError, ForkTiming
     from engine.whatif import whatif as run_whatif
 
     if from_tick < 0:
         raise UserError(f"--from-tick: expected a tick of the log (0 or more), got {from_tick}")
-    events, _report = _load_log(log)
-    start = events[0]
-    mission = _mission_of(events, log)
+    raw = _open_raw(log)
+    start = raw.event(0)
+    mission = _mission_of([start], log)
     _check_sim(mission, f"{log} (MissionStarted.mission)")
     if preset is None:
         policy = policy_from_log(start.preset, start.policy)
@@ -681,40 +697,82 @@ def whatif(log: str, from_tick: int, preset: str | None, sets: tuple[str, ...], 
             policy = type(policy)(policy.preset, apply_overrides(policy.config, _overrides(sets)))
     else:
         policy = make_policy(preset, _overrides(sets))
-    recorded = [e for e in events if isinstance(e, ModelResponded)]
+    recorded = raw.where(["ModelResponded"])
     # endpoints and key variables never from the log: the user's, or none
     llm = llm_for_log(mission.models, llm_url, llm_key_env, llm_model)
     gateway = build_gateway(mission.models, mode="whatif", recorded=recorded, llm=llm)
     # what the fork's MissionStarted says of its models: the user's endpoint, else the parent's record
     info = models_info(with_llm(mission.models, llm)) if llm is not None else None
-    parent_digest = log_digest(events)
+    store = SnapshotStore(snapshot_dir(log))
+    parent_digest = digest_of(store.digests(raw))
+    timing = ForkTiming()
+    first: dict[str, float] = {}
+
+    def on_tick(_state: Any) -> None:  # the first call comes right after the fork's first decision
+        if not first:
+            first.update(first_decision_s=time.perf_counter() - began, first_decision_unix=time.time())
+
     try:
-        if llm is None and llm_roles(mission.models) and not _replays_parent(events, policy):
+        if llm is None and llm_roles(mission.models) and not _replays_parent([start, raw.event(len(raw.messages) - 1)], policy):
             # a dry run (no log written) finds whether the fork needs an answer the parent
             # lacks: if so, ModelConfigError (exit 2, naming the model kind) before any output
             from engine.outputs import check_output
 
             check_output(out, [log])
             dry = build_gateway(mission.models, mode="whatif", recorded=recorded, llm=None)
-            run_whatif(events, from_tick, policy, make_adapter, dry, None, parent_path=log, models_info=info,
-                       snapshots=snapshot_dir(log), parent_digest=parent_digest)
-        result = run_whatif(events, from_tick, policy, make_adapter, gateway, out, parent_path=log,
-                            models_info=info, snapshots=snapshot_dir(log), parent_digest=parent_digest)
+            run_whatif(raw, from_tick, policy, make_adapter, dry, None, parent_path=log, models_info=info,
+                       snapshots=store, parent_digest=parent_digest, ticks=ticks, mission=mission)
+        result = run_whatif(raw, from_tick, policy, make_adapter, gateway, out, parent_path=log, models_info=info,
+                            snapshots=store, parent_digest=parent_digest, ticks=ticks, on_tick=on_tick, timing=timing,
+                            mission=mission)
     except ForkError as e:
         raise UserError(f"{log}: {e}") from None
-    fork_events, _ = read_log(out)
-    diff = first_difference(events, fork_events)
+    except RawLogUnavailable as e:  # a message of the parent that does not decode
+        raise UserError(f"{log}: {e}") from None
+    fork_raw = read_raw(out)
+    decided = _decision_types()
+    diff = first_difference(raw.where(decided), fork_raw.where(decided))
+    parent_outcome = outcome_of([raw.event(len(raw.messages) - 1)])
     if as_json:
         click.echo(json.dumps({"log": out, "digest": result.digest, "parent_digest": parent_digest, "outcome": result.outcome,
-                               "parent_outcome": outcome_of(events), "first_difference": diff.to_dict() if diff else None,
-                               "served_from_log": gateway.served_from_log, "model_calls": gateway.calls}, sort_keys=True, default=str))
+                               "parent_outcome": parent_outcome, "first_difference": diff.to_dict() if diff else None,
+                               "served_from_log": gateway.served_from_log, "model_calls": gateway.calls,
+                               "timing": {**timing.to_dict(), **first, "total_s": round(time.perf_counter() - began, 4)}},
+                              sort_keys=True, default=str))
         return
     click.echo(f"fork of {log} at tick {from_tick} with policy {policy.preset}: {ended_line(result.reason, result.ticks, result.events)}")
-    _side_by_side("parent", outcome_of(events), "fork", result.outcome)
+    _side_by_side("parent", parent_outcome, "fork", result.outcome)
     _print_difference(diff)
     click.echo(f"  model answers: {gateway.served_from_log} from the parent log, {gateway.calls} new calls")
+    where = f"the snapshot at tick {timing.snapshot_tick}" if timing.snapshot_tick is not None else "tick 0 (no snapshot)"
+    click.echo(f"  started from {where}: {timing.folded_events} events folded, {timing.resimulated_ticks} ticks re-simulated, "
+               f"first decision {first.get('first_decision_s', 0.0):.2f} s after the command began")
     click.echo(f"log: {out}")
     click.echo(f"digest: {result.digest}")
+
+
+def _decision_types() -> list[str]:
+    from engine.events.types import EVENT_BY_NAME
+
+    return [n for n, cls in EVENT_BY_NAME.items() if cls.DECISION]
+
+
+def _open_raw(path: str) -> Any:
+    """The log's messages as stored (``engine.events.rawlog``); a damaged file through ``read_log``."""
+    from engine.events.log import LogError
+    from engine.events.rawlog import RawLog, RawLogUnavailable, read_raw
+    from engine.events.types import MissionStarted
+
+    try:
+        raw = read_raw(path)
+        start = raw.event(0) if raw.messages else None
+        if not isinstance(start, MissionStarted):
+            raise RawLogUnavailable("no MissionStarted first")
+    except (RawLogUnavailable, LogError, ValueError):
+        events, _report = _load_log(path)  # the one clear line for a file that is not a log
+        return RawLog.from_events(path, events)
+    _check_started(start, path)
+    return raw
 
 
 @main.command()

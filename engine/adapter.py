@@ -37,6 +37,24 @@ class Adapter(Protocol):
 
 
 @runtime_checkable
+class Snapshottable(Protocol):
+    """Adapters whose state after a tick can be saved and restored (the simulator).
+
+    ``snapshot()`` after ``start`` or ``execute(commands, K)`` returns a JSON-able record
+    of everything the next ``execute`` depends on (robots, paths, counters, noise
+    streams). ``restore(mission, snap)`` makes a fresh adapter that one: its next
+    ``execute(commands, K + 1)`` returns exactly what the original's would have
+    (``adapters.conformance`` checks it), so a what-if fork at tick K need not
+    re-simulate ticks 1..K. ``restore`` raises ``ValueError`` for a record it cannot
+    use (another version of the adapter wrote it): the caller then re-simulates.
+    """
+
+    def snapshot(self) -> dict[str, Any]: ...
+
+    def restore(self, mission: Mission, snap: dict[str, Any]) -> None: ...
+
+
+@runtime_checkable
 class Recording(Protocol):
     """Adapters that serve a recording (a ROS bag) know its last tick: the mission ends
     there with reason ``input_ended``, not ``budget``."""

@@ -13,16 +13,15 @@ import hashlib
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from engine.events.base import Event
 from engine.events.codec import canonical_json, content_digest
 from engine.events.types import PolicyInvoked
-from engine.hashing import state_hash
-from engine.policies.base import Policy
-from engine.reducers import reduce
-from engine.reducers.mission import with_policy_rules
-from engine.reducers.state import MissionState
+
+if TYPE_CHECKING:  # the reducers load in replay(): ``corelnav diff`` imports _short only
+    from engine.policies.base import Policy
+    from engine.reducers.state import MissionState
 
 
 @dataclass
@@ -99,6 +98,11 @@ def replay(
     state folded with the parent's rules; from the fork's first decision round on, the
     state folds with the fork's (:func:`engine.reducers.mission.with_policy_rules`).
     """
+    from engine.hashing import state_hash
+    from engine.reducers import reduce
+    from engine.reducers.mission import with_policy_rules
+    from engine.reducers.state import MissionState
+
     state = MissionState()
     h = hashlib.sha256()
     divergence: Divergence | None = None
@@ -120,7 +124,7 @@ def replay(
         state = reduce(state, e)
         if not forked and i == 0 and parent_policy is not None:
             state = with_policy_rules(state, parent_policy.config.model_dump(mode="json"))
-        e.digest_into(h)
+        h.update(e.content_digest())  # the run's hash list (engine.events.log.log_digest)
         fold_s += time.perf_counter() - t0
         if on_event is not None:
             on_event(state, e)

@@ -31,7 +31,9 @@ from typing import Any
 from engine.adapter import Adapter, Recording, Scorer
 from engine.events.base import Event
 from engine.events.log import LogWriter
+from engine.events.rawlog import RawLog
 from engine.events.types import (
+    EVENT_BY_NAME,
     CommandIssued,
     FrameObserved,
     MissionEnded,
@@ -46,6 +48,7 @@ from engine.mission import Mission
 from engine.policies.base import Decision, Policy
 from engine.reducers import reduce
 from engine.reducers.state import MissionState
+from engine.snapshots import DEFAULT_EVERY, Snapshot, SnapshotStore
 from engine.version import ENGINE_VERSION
 
 #: at most this many policy rounds per tick (each round may ask models something)
@@ -53,6 +56,9 @@ MAX_ROUNDS = 4
 
 #: progress lines (``corelnav -v``); never read back, never in the log
 log = logging.getLogger("corelnav.runtime")
+
+#: the event types without images (what scoring reads)
+LIGHT_TYPES = tuple(n for n in EVENT_BY_NAME if n not in ("FrameObserved", "PanoramaCaptured"))
 
 
 class _Stops:
@@ -97,9 +103,14 @@ class Recorder:
         self.listeners = tuple(listeners)
         self.state = state if state is not None else MissionState()
         self.seq = seq
+        #: the run's digest: SHA-256 over each event's content digest (``engine.events.log.log_digest``)
         self.digest = hashlib.sha256()
+        #: each event's ``content_digest``, in order (a snapshot keeps them for a fork)
+        self.event_digests: list[bytes] = []
         #: light events (no images) kept for scoring and outcomes
         self.light: list[Event] = []
+        #: light events of an adopted prefix, decoded only when scoring asks (a fork's)
+        self._light_prefix: Callable[[], list[Event]] | None = None
         self.count = 0
 
     def record(self, event: Event) -> Event:
@@ -113,7 +124,9 @@ class Recorder:
         self.seq += 1
         if self.writer is not None:
             self.writer.append(e)
-        e.digest_into(self.digest)
+        d = e.content_digest()
+        self.digest.update(d)
+        self.event_digests.append(d)
         if not isinstance(e, FrameObserved | PanoramaCaptured):
             self.light.append(e)
         self.count += 1
@@ -142,6 +155,44 @@ class Recorder:
         for event in events:
             self._append(event)
         self.state = state
+
+    def adopt_raw(self, raw: RawLog, lo: int, hi: int, digests: Sequence[bytes], source_seq: dict[str, int],
+                  state: MissionState) -> None:
+        """Record messages ``lo..hi`` of another log as they are stored (a fork's prefix).
+
+        Their fold (``state``), content digests and the per-source counters after them are
+        already known (a snapshot and the few ticks after it), so nothing is decoded here:
+        each message is copied byte for byte where it is of this corelnav's schema, and
+        re-encoded from its decoded event otherwise (a parent written by an older version).
+        Listeners are not told of them (they are the parent's events, not this run's).
+        """
+        if len(digests) != hi - lo or raw.messages[lo].log_time != self.seq + 1:
+            raise ValueError("adopt_raw: the digests or the sequence numbers do not continue this run")
+        if self.writer is not None:
+            for i in range(lo, hi):
+                m = raw.messages[i]
+                if self.writer.can_copy(m):
+                    self.writer.append_raw(m)
+                else:
+                    self.writer.append(raw.event(i))
+            self.writer.set_source_counters(source_seq)
+        for d in digests:
+            self.digest.update(d)
+        self.event_digests.extend(digests)
+        self._light_prefix = lambda: raw.where(LIGHT_TYPES, lo, hi)
+        self.seq = raw.messages[hi - 1].log_time if hi > lo else self.seq
+        self.count += hi - lo
+        self.state = state
+
+    def light_events(self) -> list[Event]:
+        """Every recorded event but the images, an adopted prefix's included (for scoring)."""
+        if self._light_prefix is None:
+            return list(self.light)
+        head = self.light[:1]  # MissionStarted, recorded before the prefix
+        return head + self._light_prefix() + self.light[1:]
+
+    def source_counters(self) -> dict[str, int]:
+        return self.writer.source_counters() if self.writer is not None else {}
 
     def flush(self) -> None:
         if self.writer is not None:
@@ -253,6 +304,8 @@ def run_mission(
     models_info: dict[str, Any] | None = None,
     listeners: Sequence[Callable[[Event], None]] = (),
     inputs: Sequence[str | Path] = (),
+    snapshots: SnapshotStore | None = None,
+    snapshot_every: int = DEFAULT_EVERY,
 ) -> RunResult:
     """Run a mission closed-loop; the log (if ``out``) alone suffices to replay it.
 
@@ -260,6 +313,8 @@ def run_mission(
     fork of the log knows where the run was meant to stop. ``listeners`` see every
     recorded event as it is logged (a live viewer); they are outputs, never inputs.
     ``inputs`` are files ``out`` must not be (``engine.outputs.OutputError``).
+    ``snapshots``: where to write the state (and the adapter's) every ``snapshot_every``
+    ticks, so that a what-if fork of the log starts fast (``engine.snapshots``).
     """
     if ticks is not None and ticks < mission.budget_ticks:
         mission = mission.model_copy(update={"budget_ticks": max(1, ticks)})
@@ -270,7 +325,8 @@ def run_mission(
         for e in adapter.start(mission):
             rec.record(e)
 
-    return run_loop(rec, mission, adapter, policy, gateway, out, 0, ticks, prologue, on_tick, keep_tick_hashes)
+    return run_loop(rec, mission, adapter, policy, gateway, out, 0, ticks, prologue, on_tick, keep_tick_hashes,
+                    snapshots, snapshot_every)
 
 
 def run_loop(
@@ -285,8 +341,12 @@ def run_loop(
     prologue: Callable[[], None],
     on_tick: Callable[[MissionState], None] | None = None,
     keep_tick_hashes: bool = False,
+    snapshots: SnapshotStore | None = None,
+    snapshot_every: int = DEFAULT_EVERY,
 ) -> RunResult:
     """The loop from ``start_tick`` on; ``prologue`` records what precedes it."""
+    if rec.writer is None:
+        snapshots = None  # a snapshot is keyed by the log's bytes: no log, no snapshot
     budget = min(ticks, mission.budget_ticks) if ticks is not None else mission.budget_ticks
     hashes: list[str] = []
     reason = "budget"
@@ -301,6 +361,8 @@ def run_loop(
         # before tick 0 runs: a crash in tick 0 (even a hard one) keeps them
         rec.flush()
         while True:
+            if snapshots is not None and snapshot_every > 0 and tick > start_tick and tick % snapshot_every == 0:
+                _snapshot(rec, snapshots, adapter, tick)
             commands = decide_rounds(rec, policy, gateway, tick)
             rec.flush()
             if keep_tick_hashes:
@@ -335,6 +397,8 @@ def run_loop(
         _close(rec, adapter)
         raise
     outcome = _end(rec, mission, adapter, reason, tick, error=error)
+    if snapshots is not None:  # the whole run's event digests: a fork's parent digest without decoding it
+        _snapshot(rec, snapshots, None, tick)
     # A stop asked for after the loop's last safe point (during the final policy round)
     # still stops the caller: the mission ended on its own and its log says so, but a
     # bench or a what-if must not go on to the next run (a Ctrl-C was lost so).
@@ -356,13 +420,27 @@ def run_loop(
     )
 
 
+def _snapshot(rec: Recorder, store: SnapshotStore, adapter: Adapter | None, tick: int) -> None:
+    """The state after the events so far (at the top of a tick: a fork's start point)."""
+    assert rec.writer is not None
+    adapter_snap: dict[str, Any] | None = None
+    take = getattr(adapter, "snapshot", None) if adapter is not None else None
+    if take is not None:
+        try:
+            adapter_snap = take()
+        except (NotImplementedError, RuntimeError) as e:  # a wrapped adapter that cannot: the fork re-simulates
+            log.debug("no adapter snapshot at tick %d: %s", tick, e)
+    store.save(rec.writer.raw_key(), Snapshot(rec.count, tick, rec.state, tuple(rec.event_digests), rec.source_counters(),
+                                              adapter_snap))
+
+
 def _end(rec: Recorder, mission: Mission, adapter: Adapter, reason: str, tick: int, error: str | None = None) -> dict[str, Any]:
     outcome = engine_outcome(rec.state)
     if error:
         outcome["error"] = error
     if isinstance(adapter, Scorer) and mission.ground_truth is not None:
         try:
-            outcome["score"] = adapter.score(mission, rec.light, state=rec.state)
+            outcome["score"] = adapter.score(mission, rec.light_events(), state=rec.state)
         except Exception as e:  # scoring must not lose the log
             outcome["score_error"] = f"{type(e).__name__}: {e}"
     try:

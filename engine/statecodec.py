@@ -1,16 +1,19 @@
 """A ``MissionState`` as plain arrays and JSON: the snapshot format that cannot run code.
 
-``encode(state)`` gives a JSON-able tree and a list of numpy arrays; ``decode`` rebuilds
+``encode(state)`` gives a JSON-able tree and its numpy arrays, named in the tree by their
+SHA-256 (``array_id``), so that a subtree's encoding does not depend on where it sits
+and successive snapshots of a run can reuse it (``EncodeMemo``); ``decode`` rebuilds
 the state from them. Only the types listed here can come back: the state's own frozen
 dataclasses, the pydantic value types and events it holds (validated by pydantic),
 tuples, frozensets, dicts with any hashable key, and arrays of numeric dtypes. Anything
 else — an unknown type name, an object array, a malformed node — raises
-:class:`StateCodecError`. Arrays are stored with ``numpy.savez`` and read with
+:class:`StateCodecError`. Arrays are stored with ``numpy.save`` and read with
 ``allow_pickle=False``, so loading never unpickles.
 """
 
 from __future__ import annotations
 
+import hashlib
 from dataclasses import fields, is_dataclass
 from typing import Any
 
@@ -47,24 +50,80 @@ VALUES: dict[str, type[BaseModel]] = {c.__name__: c for c in (Pose, CameraIntrin
 DTYPES = frozenset({"bool", "int8", "uint8", "int16", "uint16", "int32", "uint32", "int64", "uint64", "float32", "float64"})
 
 
-def encode(state: MissionState) -> tuple[Any, list[np.ndarray]]:
-    arrays: list[np.ndarray] = []
+def array_id(a: np.ndarray) -> str:
+    """An array's name in a snapshot: SHA-256 of its dtype, shape and bytes."""
+    h = hashlib.sha256(f"{a.dtype.str}:{a.shape}:".encode())
+    h.update(np.ascontiguousarray(a).tobytes())
+    return h.hexdigest()
+
+
+class EncodeMemo:
+    """Encoded subtrees of state objects already seen, by identity (the next snapshot's).
+
+    State is immutable and successive states share every part that did not change (an
+    instance not observed since, the topology's nodes...), so a run's snapshots encode
+    only what changed. Each entry keeps its object alive (so an ``id`` cannot be reused
+    while remembered); after each ``encode`` only the objects of that state are kept.
+    """
+
+    def __init__(self) -> None:
+        #: id(dataclass) -> (the object, its subtree, the arrays the subtree names)
+        self.nodes: dict[int, tuple[Any, Any, tuple[tuple[str, np.ndarray], ...]]] = {}
+        #: id(array) -> (the array, its array_id)
+        self.arrays: dict[int, tuple[np.ndarray, str]] = {}
+
+
+def encode(state: MissionState, memo: EncodeMemo | None = None) -> tuple[Any, dict[str, np.ndarray]]:
+    """The state as a JSON-able tree and its arrays by ``array_id`` (``{"$a": id}`` in the tree).
+
+    With ``memo`` (kept by the caller between snapshots of one run), a dataclass met in
+    the previous state is not encoded again; the result is the same either way.
+    """
+    arrays: dict[str, np.ndarray] = {}
+    now = EncodeMemo()
+    before = memo if memo is not None else EncodeMemo()
+    #: the arrays named so far inside each dataclass being encoded (innermost last)
+    open_nodes: list[list[tuple[str, np.ndarray]]] = [[]]
+
+    def enc_array(v: np.ndarray) -> str:
+        if str(v.dtype) not in DTYPES:
+            raise StateCodecError(f"array of dtype {v.dtype} cannot be snapshotted")
+        hit = now.arrays.get(id(v)) or before.arrays.get(id(v))
+        aid = hit[1] if hit is not None and hit[0] is v else array_id(v)
+        now.arrays[id(v)] = (v, aid)
+        arrays[aid] = v
+        open_nodes[-1].append((aid, v))
+        return aid
+
+    def enc_dataclass(v: Any) -> Any:
+        hit = before.nodes.get(id(v))
+        if hit is not None and hit[0] is v:
+            for aid, a in hit[2]:
+                arrays[aid] = a
+                now.arrays[id(a)] = (a, aid)
+            open_nodes[-1].extend(hit[2])
+            now.nodes[id(v)] = hit
+            return hit[1]
+        name = type(v).__name__
+        cls = DATACLASSES.get(name)
+        if cls is None or cls is not type(v):
+            raise StateCodecError(f"{name} is not a state type")
+        open_nodes.append([])
+        out = {"$dc": name, "f": {f.name: enc(getattr(v, f.name)) for f in fields(cls)}}
+        inside = tuple(open_nodes.pop())
+        open_nodes[-1].extend(inside)
+        now.nodes[id(v)] = (v, out, inside)
+        return out
 
     def enc(v: Any) -> Any:
         if v is None or isinstance(v, bool | int | float | str):
             return v
         if isinstance(v, np.ndarray):
-            if str(v.dtype) not in DTYPES:
-                raise StateCodecError(f"array of dtype {v.dtype} cannot be snapshotted")
-            arrays.append(v)
-            return {"$a": len(arrays) - 1}
+            return {"$a": enc_array(v)}
         if isinstance(v, np.generic):
             return v.item()
         if is_dataclass(v) and not isinstance(v, type):
-            name = type(v).__name__
-            if DATACLASSES.get(name) is not type(v):
-                raise StateCodecError(f"{name} is not a state type")
-            return {"$dc": name, "f": {f.name: enc(getattr(v, f.name)) for f in fields(v)}}
+            return enc_dataclass(v)
         if isinstance(v, BaseModel):
             name = type(v).__name__
             if VALUES.get(name) is type(v):
@@ -80,7 +139,10 @@ def encode(state: MissionState) -> tuple[Any, list[np.ndarray]]:
             return {"$l": [enc(x) for x in v]}
         raise StateCodecError(f"{type(v).__name__} cannot be snapshotted")
 
-    return enc(state), arrays
+    tree = enc(state)
+    if memo is not None:
+        memo.nodes, memo.arrays = now.nodes, now.arrays
+    return tree, arrays
 
 
 def _hashable(v: Any) -> Any:
@@ -89,7 +151,7 @@ def _hashable(v: Any) -> Any:
     return v
 
 
-def decode(tree: Any, arrays: list[np.ndarray]) -> MissionState:
+def decode(tree: Any, arrays: dict[str, np.ndarray]) -> MissionState:
     def dec(v: Any) -> Any:
         if v is None or isinstance(v, bool | int | float | str):
             return v
@@ -97,8 +159,8 @@ def decode(tree: Any, arrays: list[np.ndarray]) -> MissionState:
             raise StateCodecError(f"malformed node {str(v)[:60]!r}")
         if "$a" in v:
             i = v["$a"]
-            if not isinstance(i, int) or not 0 <= i < len(arrays):
-                raise StateCodecError(f"array reference {i!r} out of range")
+            if not isinstance(i, str) or i not in arrays:
+                raise StateCodecError(f"array reference {str(i)[:16]!r} names no array of the snapshot")
             a = arrays[i]
             a.flags.writeable = False  # reducers rely on read-only state arrays
             return a

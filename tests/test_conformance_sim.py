@@ -129,3 +129,44 @@ def test_protocols(mission: Mission) -> None:
     ]
     a.close()
     a.close()
+
+
+class _ForgetsPaths(SimAdapter):
+    """A broken snapshot: it keeps the poses but not the paths being followed."""
+
+    def snapshot(self) -> dict:  # type: ignore[type-arg]
+        snap = super().snapshot()
+        for r in snap["robots"]:
+            r["path"] = []
+        return snap
+
+
+class _ForgetsTracks(PerceivedAdapter):
+    """A broken snapshot of the perception model: the tracker's memory is lost."""
+
+    def __init__(self) -> None:
+        super().__init__(SimAdapter(), PerceptionSpec(profile="realistic"))
+
+    def snapshot(self) -> dict:  # type: ignore[type-arg]
+        snap = super().snapshot()
+        for r in snap["robots"].values():
+            r["tracks"] = []
+        return snap
+
+
+@pytest.mark.parametrize("broken", [_ForgetsPaths, _ForgetsTracks], ids=["sim-paths", "perception-tracks"])
+def test_checker_catches_a_snapshot_that_forgets_state(mission: Mission, broken: type) -> None:
+    with pytest.raises(AssertionError, match="restored from the snapshot at tick"):
+        check_adapter(broken, mission, ticks=12)
+
+
+def test_a_restore_refuses_another_versions_record(mission: Mission) -> None:
+    a = PerceivedAdapter(SimAdapter(), PerceptionSpec(profile="realistic"))
+    a.start(mission)
+    snap = a.snapshot()
+    with pytest.raises(ValueError, match="version"):
+        PerceivedAdapter(SimAdapter(), PerceptionSpec(profile="realistic")).restore(mission, {**snap, "format": 99})
+    with pytest.raises(ValueError, match="another perception spec"):
+        PerceivedAdapter(SimAdapter(), PerceptionSpec(profile="harsh")).restore(mission, snap)
+    with pytest.raises(ValueError, match="simulator version"):
+        SimAdapter().restore(mission, {**snap["inner"], "format": 99})

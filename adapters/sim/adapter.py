@@ -58,6 +58,8 @@ from engine.events.types import (
 from engine.mission import PANORAMA_TURNS, Mission
 
 TICK_NS = 500_000_000
+#: bump when ``snapshot()``'s record or what ``execute`` keeps between ticks changes
+SNAPSHOT_FORMAT = 1
 
 
 def world_of(mission: Mission) -> World:
@@ -107,20 +109,7 @@ class SimAdapter:
 
     # -- protocol
     def start(self, mission: Mission) -> list[Event]:
-        self.mission = mission
-        self.world = world_of(mission)
-        self.scene = Scene(self.world)
-        self.camera = camera_of(mission)
-        obstacles = self.world.obstacles()
-        self.robots = {
-            r.id: _Robot(
-                r.id,
-                State(float(r.start.x), float(r.start.y), wrap(float(r.start.yaw))),
-                Collider(obstacles, r.radius),
-            )
-            for r in mission.robots
-        }
-        self.closed = False
+        self.start_quiet(mission)
         return [self._frame(rb, 0) for rb in self.robots.values()]
 
     def execute(self, commands: Sequence[CommandIssued], tick: int) -> list[Event]:
@@ -175,6 +164,53 @@ class SimAdapter:
     def close(self) -> None:
         self.closed = True
         self.scene = None
+
+    # -- snapshot / restore (engine.adapter.Snapshottable)
+    def snapshot(self) -> dict[str, Any]:
+        """The robots after the last tick: poses, paths, final yaws, panorama turns left.
+
+        Everything else ``execute`` reads is a pure function of the mission (the world,
+        the scene, the camera), rebuilt by ``restore``.
+        """
+        if self.mission is None:
+            raise RuntimeError("SimAdapter.snapshot called before start()")
+        return {
+            "adapter": "sim",
+            "format": SNAPSHOT_FORMAT,
+            "robots": [
+                {"id": rb.id, "x": rb.state.x, "y": rb.state.y, "yaw": rb.state.yaw, "path": [list(p) for p in rb.path],
+                 "final_yaw": rb.final_yaw, "rotating": rb.rotating}
+                for rb in self.robots.values()
+            ],
+        }
+
+    def restore(self, mission: Mission, snap: dict[str, Any]) -> None:
+        """Become the adapter that ``snapshot()`` described (its next ``execute`` is the original's)."""
+        if snap.get("adapter") != "sim" or snap.get("format") != SNAPSHOT_FORMAT:
+            raise ValueError("not a snapshot of this simulator version")
+        self.start_quiet(mission)
+        saved = {r["id"]: r for r in snap.get("robots", [])}
+        if set(saved) != set(self.robots):
+            raise ValueError(f"snapshot robots {sorted(saved)} are not the mission's {sorted(self.robots)}")
+        for rid, rb in self.robots.items():
+            r = saved[rid]
+            rb.state = State(float(r["x"]), float(r["y"]), float(r["yaw"]))
+            rb.path = [(float(px), float(py)) for px, py in r["path"]]
+            rb.final_yaw = None if r["final_yaw"] is None else float(r["final_yaw"])
+            rb.rotating = int(r["rotating"])
+
+    def start_quiet(self, mission: Mission) -> None:
+        """``start`` without rendering the first frames (``restore`` overwrites the robots)."""
+        self.mission = mission
+        self.world = world_of(mission)
+        self.scene = Scene(self.world)
+        self.camera = camera_of(mission)
+        obstacles = self.world.obstacles()
+        self.robots = {
+            r.id: _Robot(r.id, State(float(r.start.x), float(r.start.y), wrap(float(r.start.yaw))), Collider(obstacles, r.radius))
+            for r in mission.robots
+        }
+        self.closed = False
 
     def score(self, mission: Mission, events: Sequence[Event], state: Any = None) -> dict[str, Any]:
         """``metrics.score``; ``state`` (the engine's final state) lets it match instances to objects."""

@@ -97,5 +97,7 @@ class Event(Frozen):
         d.pop("seq", None)
         return d
 
-    def digest_into(self, h: Any) -> Any:
-        return content_digest(self.content(), h)
+    def content_digest(self) -> bytes:
+        """SHA-256 of this event's decoded content: one entry of the run's hash list."""
+        digest: bytes = content_digest(self.content()).digest()
+        return digest

@@ -25,6 +25,7 @@ import json
 import struct
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
+from functools import cache
 from pathlib import Path
 from typing import IO, Any, Literal
 
@@ -32,11 +33,11 @@ from mcap.exceptions import McapError
 from mcap.reader import make_reader
 from mcap.records import Channel, Chunk, DataEnd, Footer, Message, Schema
 from mcap.stream_reader import StreamReader, breakup_chunk
-from mcap.writer import CompressionType, Writer
 from pydantic import ValidationError
 
 from engine.events.base import Event
-from engine.events.types import EVENT_ADAPTER
+from engine.events.rawlog import RawMessage, raw_digest_update
+from engine.events.types import EVENT_ADAPTER, EVENT_BY_NAME
 from engine.events.upcast import SchemaVersionError, upcast
 from engine.outputs import AtomicOutput
 
@@ -84,6 +85,7 @@ class LogReport:
         }
 
 
+@cache
 def schema_for(cls: type[Event]) -> bytes:
     schema = cls.model_json_schema(mode="serialization")
     schema["$comment"] = f"corelnav event {cls.__name__} schema v{cls.SCHEMA_VERSION}"
@@ -100,6 +102,8 @@ class LogWriter:
 
     def __init__(self, path: str | Path, metadata: dict[str, str] | None = None, chunk_size: int = 4 * 1024 * 1024,
                  inputs: Iterable[str | Path] = ()):
+        from mcap.writer import CompressionType, Writer  # here: reading a log needs no writer
+
         self._out = AtomicOutput(path, inputs)
         self.path = self._out.path
         self._file: IO[bytes] = self._out.file
@@ -109,6 +113,9 @@ class LogWriter:
         self._source_seq: dict[str, int] = {}
         self._last_seq = -1
         self._closed = False
+        #: SHA-256 of the messages as written (``raw_digest_update``): the key of a snapshot
+        self._raw = hashlib.sha256()
+        self._copyable: dict[str, tuple[bytes, bool]] = {}
         if metadata:
             self._writer.add_metadata("corelnav", {k: str(v) for k, v in metadata.items()})
 
@@ -140,6 +147,47 @@ class LogWriter:
             publish_time=event.stamp_ns if event.stamp_ns is not None else log_time,
             sequence=n % (2**32),
         )
+        raw_digest_update(self._raw, TOPIC_PREFIX + type(event).__name__, data)
+
+    def can_copy(self, message: RawMessage) -> bool:
+        """Whether a stored message is an event of this corelnav's schema (then ``append_raw`` takes it)."""
+        known = self._copyable.get(message.topic)
+        if known is not None and known[0] is message.schema:  # the messages of one channel share their schema's bytes
+            return known[1]
+        cls = EVENT_BY_NAME.get(message.type_name)
+        ok = cls is not None and message.topic == TOPIC_PREFIX + cls.__name__ and message.schema == schema_for(cls)
+        self._copyable[message.topic] = (message.schema, ok)
+        return ok
+
+    def append_raw(self, message: RawMessage) -> None:
+        """Append a message already encoded by a writer (a fork's prefix, copied byte for byte).
+
+        Its ``log_time`` (``seq + 1``), ``publish_time`` and ``sequence`` are kept, so the
+        copy reads back as the same event in the same place; ``set_source_counters`` must
+        follow a run of copies (the writer does not parse them to learn their sources).
+        """
+        if self._closed:
+            raise LogError(f"{self.path}: log already closed")
+        if not self.can_copy(message):
+            raise ValueError(f"{message.topic}: not an event of this corelnav's schema; decode and append it instead")
+        seq = message.log_time - 1
+        if seq <= self._last_seq:
+            raise ValueError(f"event seq {seq} not after {self._last_seq}")
+        self._last_seq = seq
+        self._writer.add_message(self._channel(EVENT_BY_NAME[message.type_name]), log_time=message.log_time, data=message.data,
+                                 publish_time=message.publish_time, sequence=message.sequence)
+        raw_digest_update(self._raw, message.topic, message.data)
+
+    def set_source_counters(self, counters: dict[str, int]) -> None:
+        """The per-source message counts so far (after ``append_raw``)."""
+        self._source_seq = dict(counters)
+
+    def source_counters(self) -> dict[str, int]:
+        return dict(self._source_seq)
+
+    def raw_key(self) -> str:
+        """SHA-256 of every message written so far, as stored (``RawLog.raw_key`` of the file)."""
+        return self._raw.copy().hexdigest()
 
     def flush(self) -> None:
         """Close the open chunk and push it to disk (once per tick)."""
@@ -322,9 +370,19 @@ def read_log(path: str | Path) -> tuple[list[Event], LogReport]:
     return events, report
 
 
-def log_digest(events: list[Event]) -> str:
-    """The run's identity: SHA-256 over every event's decoded content, in order."""
+def log_digest(events: Iterable[Event]) -> str:
+    """The run's identity: SHA-256 over the SHA-256 of every event's decoded content, in order.
+
+    A hash list rather than one hash over the whole stream, so that a run's digest can be
+    resumed from the per-event digests a snapshot keeps (a what-if fork copies its
+    parent's prefix without decoding it) and still be a digest of decoded content.
+    """
+    return digest_of(e.content_digest() for e in events)
+
+
+def digest_of(event_digests: Iterable[bytes]) -> str:
+    """The run's digest from its events' content digests (``Event.content_digest``)."""
     h = hashlib.sha256()
-    for e in events:
-        e.digest_into(h)
+    for d in event_digests:
+        h.update(d)
     return h.hexdigest()

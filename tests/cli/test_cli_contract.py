@@ -148,6 +148,14 @@ def test_same_mission_same_digest_across_processes_and_hash_seeds(tmp_path: Path
         assert proc.returncode == 0, err
         digests.add(json.loads(out)["digest"])
     assert len(digests) == 1
+    if embedder == "hash":  # a fork in another hash seed, from the run's snapshots, is the same run again
+        env = dict(__import__("os").environ, PYTHONHASHSEED="777")
+        proc = subprocess.run([sys.executable, "-m", "corelnav.cli", "whatif", str(tmp_path / "0.mcap"), "--from-tick", "17",
+                               "--json", "--out", str(tmp_path / "fork.mcap")], capture_output=True, text=True, cwd=ROOT, env=env,
+                              timeout=600)
+        assert proc.returncode == 0, proc.stderr
+        info = json.loads(proc.stdout.strip().splitlines()[-1])
+        assert info["timing"]["snapshot_tick"] == 10 and info["digest"] in digests
 
 
 def test_inspect_timeline_explains_each_verdict(run_log: Path) -> None:

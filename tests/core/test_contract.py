@@ -15,7 +15,6 @@ from __future__ import annotations
 import math
 from dataclasses import replace
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import pytest
@@ -195,18 +194,18 @@ def test_each_event_is_folded_once_and_digested_once(tmp_path: Path, monkeypatch
     folds: list[str] = []
     digests: list[str] = []
     real_reduce = runtime.reduce
-    real_digest = Event.digest_into
+    real_digest = Event.content_digest
 
     def counting_reduce(state: MissionState, e: Event) -> MissionState:
         folds.append(type(e).__name__)
         return real_reduce(state, e)
 
-    def counting_digest(self: Event, h: Any) -> Any:
+    def counting_digest(self: Event) -> bytes:
         digests.append(type(self).__name__)
-        return real_digest(self, h)
+        return real_digest(self)
 
     monkeypatch.setattr(runtime, "reduce", counting_reduce)
-    monkeypatch.setattr(Event, "digest_into", counting_digest)
+    monkeypatch.setattr(Event, "content_digest", counting_digest)
     res = run_mission(wall_mission(), WallAdapter(), ScriptedPolicy(), Gateway([HashingEmbedder()]), out=tmp_path / "a.mcap")
     monkeypatch.undo()
     events, _ = read_log(tmp_path / "a.mcap")

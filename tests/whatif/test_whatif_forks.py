@@ -30,7 +30,7 @@ def parent(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def _whatif(parent: Path, out: Path, *args: str) -> dict:
     res = CliRunner().invoke(main, ["whatif", str(parent), "--out", str(out), "--json", *args])
     assert res.exit_code == 0, res.output
-    return json.loads(res.output)
+    return json.loads(res.output.strip().splitlines()[-1])  # warnings (stderr) may come before
 
 
 def test_fork_from_tick_0_with_the_logged_policy_is_the_original_run(parent: Path, tmp_path: Path) -> None:
@@ -74,3 +74,78 @@ def test_diff_reports_identical_runs_and_timelines(parent: Path, tmp_path: Path)
     info = json.loads(res.output)
     assert info["digest_a"] == info["digest_b"] and info["first_difference"] is None
     assert info["timelines"]["a"] == info["timelines"]["b"]
+
+
+# ----------------------------------------------------------------------------- fork start (issue 12)
+
+
+def test_run_writes_snapshots_every_tenth_tick_and_one_at_the_end(parent: Path) -> None:
+    from engine.events.rawlog import read_raw
+    from engine.snapshots import SnapshotStore, raw_prefix_end, snapshot_dir
+
+    raw = read_raw(parent)
+    entries = sorted(SnapshotStore(snapshot_dir(parent)).entries(), key=lambda e: e.n)
+    assert [e.tick for e in entries] == [10, 20, 30, 40, int(TICKS) - 1]
+    assert [e.n for e in entries[:-1]] == [raw_prefix_end(raw, t) for t in (10, 20, 30, 40)]
+    assert entries[-1].n == len(raw.messages)  # the whole run's digests: the parent digest without decoding
+
+
+@pytest.mark.parametrize("tick", [1, 9, 10, 23, 40, 44])
+def test_a_fork_at_any_tick_starts_from_the_nearest_snapshot_and_is_the_original_run(parent: Path, tmp_path: Path,
+                                                                                      tick: int) -> None:
+    info = _whatif(parent, tmp_path / "f.mcap", "--from-tick", str(tick))
+    assert info["digest"] == info["parent_digest"] == log_digest(read_log(parent)[0])
+    assert info["first_difference"] is None
+    timing = info["timing"]
+    nearest = max((t for t in (10, 20, 30, 40) if t <= tick), default=None)
+    assert timing["snapshot_tick"] == nearest
+    # the simulator was restored there, not re-simulated from tick 0
+    assert timing["resimulated_ticks"] == tick - (nearest or 0)
+    assert timing["first_decision_s"] > 0
+
+
+def test_the_fork_copies_the_parents_prefix_byte_for_byte(parent: Path, tmp_path: Path) -> None:
+    from engine.events.rawlog import read_raw
+    from engine.snapshots import raw_prefix_end
+
+    out = tmp_path / "alt.mcap"
+    _whatif(parent, out, "--from-tick", "27", "--set", "planning.node_spacing_m=0.6")
+    p, f = read_raw(parent), read_raw(out)
+    n = raw_prefix_end(p, 27)
+    assert [m.data for m in f.messages[1:n]] == [m.data for m in p.messages[1:n]]
+    assert [(m.log_time, m.publish_time, m.sequence) for m in f.messages[1:n]] == \
+           [(m.log_time, m.publish_time, m.sequence) for m in p.messages[1:n]]
+    # and the whole fork reads back intact, its digest that of its decoded content
+    events, report = read_log(out)
+    assert report.intact, report.integrity
+
+
+def test_without_snapshots_a_fork_resimulates_and_leaves_snapshots_for_the_next(parent: Path, tmp_path: Path) -> None:
+    import shutil
+
+    from engine.snapshots import snapshot_dir
+
+    copy = tmp_path / "bare.mcap"
+    shutil.copy(parent, copy)
+    assert not snapshot_dir(copy).exists()
+    first = _whatif(copy, tmp_path / "a.mcap", "--from-tick", "33")
+    assert first["timing"]["snapshot_tick"] is None and first["timing"]["resimulated_ticks"] == 33
+    assert first["digest"] == first["parent_digest"]
+    second = _whatif(copy, tmp_path / "b.mcap", "--from-tick", "33")
+    assert second["timing"]["snapshot_tick"] == 30 and second["timing"]["resimulated_ticks"] == 3  # restored
+    assert second["digest"] == first["digest"]
+
+
+def test_an_adapter_record_of_another_version_falls_back_to_resimulating(parent: Path, tmp_path: Path,
+                                                                        monkeypatch: pytest.MonkeyPatch) -> None:
+    import adapters.sim.adapter as sim
+
+    monkeypatch.setattr(sim, "SNAPSHOT_FORMAT", sim.SNAPSHOT_FORMAT + 1)
+    info = _whatif(parent, tmp_path / "f.mcap", "--from-tick", "25")
+    assert info["timing"]["resimulated_ticks"] == 25 and info["digest"] == info["parent_digest"]
+
+
+def test_whatif_ticks_limits_the_continuation(parent: Path, tmp_path: Path) -> None:
+    info = _whatif(parent, tmp_path / "f.mcap", "--from-tick", "12", "--ticks", "3")
+    events, _ = read_log(tmp_path / "f.mcap")
+    assert max(e.tick for e in events) == 15 and info["outcome"]["ticks"] == 15
