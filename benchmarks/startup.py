@@ -11,28 +11,39 @@ warm) of the installed ``corelnav`` entry point in a fresh interpreter:
   (the interpreter's own start-up: ``site``, ``encodings``). Aim: <= 0.3 s (issue 12).
 
 The log is the golden ``relational-4-no-crossnode`` log (0.4 MB, 200 ticks). Prints its
-figures as JSON last, with the machine's core count and the sample counts.
+figures as JSON last, with the machine's core count and the sample counts. The timed
+processes cache bytecode (``PYTHONPYCACHEPREFIX``, a temporary folder) even where the
+environment sets ``PYTHONDONTWRITEBYTECODE``, as an installed corelnav would.
 """
 
 from __future__ import annotations
 
 import argparse
+import atexit
 import json
 import os
+import shutil
 import statistics
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 LOG = ROOT / "tests" / "golden" / "relational-4-no-crossnode.mcap"
 ENTRY = Path(sys.executable).parent / "corelnav"
+#: the timed interpreters may cache bytecode, as an installed corelnav does, even where this
+#: environment says not to write any (PYTHONDONTWRITEBYTECODE): a cache of their own, kept
+#: for the run of the benchmark, so no import is timed compiling source
+_PYC = tempfile.mkdtemp(prefix="corelnav-startup-pyc-")
+atexit.register(shutil.rmtree, _PYC, True)
+ENV = {**{k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}, "PYTHONPYCACHEPREFIX": _PYC}
 
 
 def _top_level_import_s(args: list[str]) -> float:
     """Seconds of module imports in one run of ``python -X importtime ARGS`` (top-level cumulative sum)."""
-    p = subprocess.run([sys.executable, "-X", "importtime", *args], capture_output=True, text=True, cwd=ROOT, timeout=120)
+    p = subprocess.run([sys.executable, "-X", "importtime", *args], capture_output=True, text=True, cwd=ROOT, timeout=120, env=ENV)
     total_us = 0
     for line in p.stderr.splitlines():
         if not line.startswith("import time:") or "cumulative" in line:
@@ -45,7 +56,7 @@ def _top_level_import_s(args: list[str]) -> float:
 
 def _wall_s(args: list[str]) -> float:
     t0 = time.perf_counter()
-    p = subprocess.run([sys.executable, *args], capture_output=True, cwd=ROOT, timeout=120)
+    p = subprocess.run([sys.executable, *args], capture_output=True, cwd=ROOT, timeout=120, env=ENV)
     dt = time.perf_counter() - t0
     if p.returncode != 0:
         raise SystemExit(f"{' '.join(args)} exited {p.returncode}: {p.stderr.decode()[-400:]}")

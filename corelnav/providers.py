@@ -240,6 +240,22 @@ def build_providers(spec: ModelsSpec, llm: LLMSpec | None | _FromMission = FROM_
     return providers
 
 
+def warm_embedder(name: str) -> None:
+    """Load embedder ``name``'s model in this process now (a bench worker's initializer).
+
+    The model lives for the process (``MiniLMEmbedder`` shares it between instances), so
+    every gateway this process builds later answers without loading anything.
+    """
+    if name != "minilm":
+        return  # the hashing embedder has nothing to load
+    from corelnav.extras import require
+
+    require("sim", why="the mission's embedder is minilm; models.embedder 'hash' needs none")
+    from adapters.models.embedders import MiniLMEmbedder
+
+    MiniLMEmbedder.warm()
+
+
 def build_gateway(spec: ModelsSpec, mode: GatewayMode = "live", recorded: list[ModelResponded] | None = None,
                   llm: LLMSpec | None | _FromMission = FROM_MISSION) -> Gateway:
     """The gateway of ``spec``. ``llm``: the endpoint of the LLM kinds; by default the

@@ -107,6 +107,101 @@ def _slab(
     return t_in, t_out, txn > tyn
 
 
+#: metres of slack in the view culling (:func:`_in_view`): float error is far below it
+_CULL_M = 1e-6
+
+
+def _range_of(alpha: float, beta: float, x0: np.ndarray, x1: np.ndarray, y0: np.ndarray, y1: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Min and max of ``alpha * X + beta * Y`` over axis-aligned rectangles (corner offsets)."""
+    ax0, ax1, by0, by1 = alpha * x0, alpha * x1, beta * y0, beta * y1
+    return np.minimum(ax0, ax1) + np.minimum(by0, by1), np.maximum(ax0, ax1) + np.maximum(by0, by1)
+
+
+def _in_view(rect: np.ndarray, x: float, y: float, c: float, s: float, a: np.ndarray, far: float) -> np.ndarray:
+    """Indices of the footprints that a ray of the view may hit before ``far``: a superset.
+
+    A column's ray is ``(x, y) + t * (f + a_u * r)`` with ``f = (c, s)`` and ``r = (s, -c)``,
+    so a floor point at forward distance ``F`` (along ``f``) and lateral offset ``L`` (along
+    ``r``) lies on it at ``t = F`` exactly when ``L = a_u * F``. A footprint is left out
+    only when no point of it qualifies, with ``_CULL_M`` of slack: entirely behind the
+    camera, beside the outermost rays, or farther than ``far`` at the widest ray's
+    stretch. A left-out footprint could never pass the slab test, so the rendering is
+    the one without culling; most of a house is out of view, and the slab test, the sort
+    and the gathers after it scaled with every object (issue 12).
+    """
+    x0, x1, y0, y1 = rect[:, 0] - x, rect[:, 2] - x, rect[:, 1] - y, rect[:, 3] - y
+    a_lo, a_hi = float(a[0]), float(a[-1])
+    _, f_max = _range_of(c, s, x0, x1, y0, y1)
+    right_min, _ = _range_of(s - a_hi * c, -c - a_hi * s, x0, x1, y0, y1)  # L - a_hi F
+    _, left_max = _range_of(s - a_lo * c, -c - a_lo * s, x0, x1, y0, y1)  # L - a_lo F
+    gap = np.hypot(np.maximum(np.maximum(x0, -x1), 0.0), np.maximum(np.maximum(y0, -y1), 0.0))
+    reach = far * math.sqrt(1.0 + max(a_lo * a_lo, a_hi * a_hi)) + 1e3 * _CULL_M
+    keep = (f_max >= -_CULL_M) & (right_min <= _CULL_M) & (left_max >= -_CULL_M) & (gap <= reach)
+    return np.flatnonzero(keep)
+
+
+def _objects(
+    scene: Scene, x: float, y: float, c: float, s: float, a: np.ndarray, dx: np.ndarray, dy: np.ndarray, limit: np.ndarray,
+    h: float, b_safe: np.ndarray, t_best: np.ndarray, wall_face_x: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The nearest object hit per pixel over the background/wall depths ``t_best`` (H, W):
+    new (depth, object index or -1, x-facing face) planes.
+
+    Only footprints in view (:func:`_in_view`) and then only those some column crosses
+    are tested and sorted; they keep their order, so each column's candidates come in
+    the order (depth, then object index) of the test over all objects.
+    """
+    H, W = t_best.shape
+    best_k = np.full((H, W), -1, np.int64)
+    face_best = np.repeat(wall_face_x[None, :], H, axis=0)
+    cand = _in_view(scene.obj_rect, x, y, c, s, a, float(limit.max(initial=0.0))) if scene.obj_rect.shape[0] else np.zeros(0, np.intp)
+    if cand.size == 0:
+        return t_best, best_k, face_best
+    ot_in, ot_out, o_face = _slab(scene.obj_rect[cand], x, y, dx, dy)
+    o_ok = (ot_out > np.maximum(ot_in, 0.0)) & (ot_in < limit[:, None])
+    crossed = o_ok.any(axis=0)
+    if not crossed.any():
+        return t_best, best_k, face_best
+    sel = cand[crossed]
+    ot_in, ot_out, o_face, o_ok = ot_in[:, crossed], ot_out[:, crossed], o_face[:, crossed], o_ok[:, crossed]
+    K = int(o_ok.sum(axis=1).max())
+    key = np.where(o_ok, ot_in, np.inf)
+    rank = np.argsort(key, axis=1, kind="stable")[:, :K]  # (W,K), into sel
+    order = sel[rank]  # object indices
+    valid = np.take_along_axis(o_ok, rank, 1)
+    t0 = np.maximum(np.take_along_axis(ot_in, rank, 1), 0.0).astype(np.float32)
+    t1 = np.take_along_axis(ot_out, rank, 1).astype(np.float32)
+    zlo = scene.obj_z[order, 0]
+    zhi = scene.obj_z[order, 1]
+    of = np.take_along_axis(o_face, rank, 1)
+    inv_b = (1.0 / b_safe)[None, :]  # (1,H)
+    pos = (b_safe > 0)[None, :]
+    inf32 = np.float32(np.inf)
+    # K is small: a loop over the K candidates is much faster than reductions over a
+    # trailing axis of length K. The j-th candidate of most columns is none (K is the
+    # busiest column's count), so each pass works on the columns that have one (a
+    # column without one could never get closer); the planes are held (W, H) meanwhile,
+    # so those columns are contiguous rows. Every element gets the numbers it got on
+    # the full (H, W) plane.
+    tb_t, bk_t, fb_t = t_best.T.copy(), best_k.T.copy(), face_best.T.copy()
+    for j in range(K):
+        cols = np.flatnonzero(valid[:, j])
+        t0_j = t0[cols, j][:, None]
+        # z(t) = h - t*b in [zlo, zhi]  <=>  t in [tz_lo, tz_hi]
+        ta = (h - zhi[cols, j])[:, None] * inv_b
+        tb = (h - zlo[cols, j])[:, None] * inv_b
+        t_lo = np.maximum(np.where(pos, ta, tb), t0_j)
+        t_hi = np.minimum(np.where(pos, tb, ta), t1[cols, j][:, None])
+        t_j = np.where(t_lo <= t_hi, t_lo, inf32)
+        best_c = tb_t[cols]
+        closer = t_j < best_c
+        tb_t[cols] = np.where(closer, t_j, best_c)
+        bk_t[cols] = np.where(closer, order[cols, j][:, None], bk_t[cols])
+        # shade like the slab face unless the box was hit through its top/bottom
+        fb_t[cols] = np.where(closer, of[cols, j][:, None] & (t_j == t0_j), fb_t[cols])
+    return np.ascontiguousarray(tb_t.T), np.ascontiguousarray(bk_t.T), np.ascontiguousarray(fb_t.T)
+
+
 def render(
     scene: Scene,
     x: float,
@@ -135,7 +230,6 @@ def render(
     wall_face_x = w_face[col, w_arg] if w_t.shape[1] else np.zeros(W, bool)
     limit = np.minimum(t_wall, far)
     # objects crossed before the first wall and within range, K nearest per column
-    n_obj = scene.obj_rect.shape[0]
     b = ((np.arange(H, dtype=np.float64) - cam.cy) / cam.fy).astype(np.float32)
     b_safe = np.where(b == 0, np.float32(1e-12), b)
     inf32 = np.float32(np.inf)
@@ -144,45 +238,14 @@ def render(
     t_ceil = np.where(b < 0, (h - scene.height) / b_safe, inf32).astype(np.float32)
     t_bg = np.minimum(t_floor, t_ceil)[:, None]  # (H,1)
     t_best = np.minimum(t_bg, t_wall.astype(np.float32)[None, :])  # (H,W)
-    best_k = np.full((H, W), -1, np.int64)
-    face_best = np.broadcast_to(wall_face_x[None, :], (H, W))
-    if n_obj:
-        ot_in, ot_out, o_face = _slab(scene.obj_rect, x, y, dx, dy)
-        o_ok = (ot_out > np.maximum(ot_in, 0.0)) & (ot_in < limit[:, None])
-        counts = o_ok.sum(axis=1)
-        K = int(counts.max()) if counts.size else 0
-        if K:
-            key = np.where(o_ok, ot_in, np.inf)
-            order = np.argsort(key, axis=1, kind="stable")[:, :K]  # (W,K)
-            valid = np.take_along_axis(o_ok, order, 1)
-            t0 = np.maximum(np.take_along_axis(ot_in, order, 1), 0.0).astype(np.float32)
-            t1 = np.take_along_axis(ot_out, order, 1).astype(np.float32)
-            zlo = scene.obj_z[order, 0]
-            zhi = scene.obj_z[order, 1]
-            inv_b = (1.0 / b_safe)[:, None]  # (H,1)
-            pos = (b_safe > 0)[:, None]
-            of = np.take_along_axis(o_face, order, 1)
-            # K is small: a loop over the K candidates with (H, W) planes is much faster
-            # than reductions over a trailing axis of length K
-            for j in range(K):
-                # z(t) = h - t*b in [zlo, zhi]  <=>  t in [tz_lo, tz_hi]
-                ta = (h - zhi[:, j])[None, :] * inv_b
-                tb = (h - zlo[:, j])[None, :] * inv_b
-                t_lo = np.maximum(np.where(pos, ta, tb), t0[None, :, j])
-                t_hi = np.minimum(np.where(pos, tb, ta), t1[None, :, j])
-                t_j = np.where((t_lo <= t_hi) & valid[None, :, j], t_lo, inf32)
-                closer = t_j < t_best
-                t_best = np.where(closer, t_j, t_best)
-                best_k = np.where(closer, order[None, :, j], best_k)
-                # shade like the slab face unless the box was hit through its top/bottom
-                face_best = np.where(closer, of[None, :, j] & (t_j == t0[None, :, j]), face_best)
+    t_best, best_k, face_best = _objects(scene, x, y, c, s, a, dx, dy, limit, h, b_safe, t_best, wall_face_x)
     in_range = t_best < far
     mm = np.rint(t_best.astype(np.float64) * 1000.0)
     depth_ok = in_range & (t_best >= cam.depth_min_m) & (t_best <= far)
     depth = np.where(depth_ok, mm, 0).astype(np.uint16)
     ids_all = np.concatenate([[0], scene.ids]).astype(np.uint16)
     inst = np.where(in_range, ids_all[best_k + 1], 0).astype(np.uint16)
-    present = np.unique(inst)
+    present = np.flatnonzero(np.bincount(inst.reshape(-1)))  # np.unique's ids, without its sort
     cats = {int(i): scene.categories[int(i)] for i in present if i != 0}
     image = None
     if rgb:
@@ -194,7 +257,11 @@ def render(
         shade = np.float32(1.0) - np.float32(0.55 / far) * np.minimum(t_best, np.float32(far))
         shade = np.where(face_best & ~is_bg, shade * np.float32(0.85), shade)
         shade = np.where(in_range, shade, np.float32(1.0))
-        image = (scene.palette_ext[idx] * shade[..., None]).astype(np.uint8)
+        # np.take and an in-place product: the numbers of ``palette_ext[idx] * shade``
+        # with one (H, W, 3) temporary fewer
+        image = np.take(scene.palette_ext, idx, axis=0)
+        image *= shade[..., None]
+        image = image.astype(np.uint8)
     return Frame(depth, inst, cats, image)
 
 

@@ -5,18 +5,27 @@ policy all derive from the job) and of the code, so the executor cannot change r
 the same episode gives the same ``digest`` whatever ran it. Every result names the code
 that produced it (:func:`code_version`) and the tick budget it ran under
 (:func:`budget_of`); both are part of the store's episode key.
+
+The local pool's workers live for the whole bench (:class:`LocalPool`): each imports the
+episode code and loads the embedder's model once, in its initializer
+(:func:`warm_worker`), started while the session still plans the jobs, so no episode
+pays for process start-up or model loading (issue 12). A result's ``worker`` says which
+process ran it and how many models that process had loaded by then.
 """
 
 from __future__ import annotations
 
 import hashlib
+import importlib
 import json
+import os
+import sys
 import time
 import traceback
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import asdict, dataclass, field
-from functools import cache
+from functools import cache, lru_cache
 from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
@@ -88,11 +97,19 @@ class Job:
     parser: str | None = None
 
 
-def episode_for(job: Job) -> Any:
-    """The generated episode as the job runs it, its structured tasks still in it."""
+@lru_cache(maxsize=8)
+def _generated(suite: str, index: int, seed: int, n_robots: int | None) -> Any:
+    """``generate_episode``, once per process and episode: a job asks for its episode twice
+    (:func:`episode_for`, :func:`mission_for`), and a world takes a good part of a second
+    to build. Missions are frozen, and every caller copies before changing one."""
     from adapters.sim.episodes import generate_episode
 
-    m = generate_episode(job.suite, job.index, job.seed, n_robots=job.n_robots)
+    return generate_episode(suite, index, seed, n_robots=n_robots)
+
+
+def episode_for(job: Job) -> Any:
+    """The generated episode as the job runs it, its structured tasks still in it."""
+    m = _generated(job.suite, job.index, job.seed, job.n_robots)
     if job.embedder is not None:
         m = m.model_copy(update={"models": m.models.model_copy(update={"embedder": job.embedder})})
     if job.parser is not None:
@@ -151,9 +168,49 @@ def quality_of(score: dict[str, Any]) -> dict[str, dict[str, Any] | None]:
     return out
 
 
+#: this process's part in a bench: the embedders its initializer warmed, the jobs it ran
+_WORKER: dict[str, Any] = {"warmed": (), "jobs": 0}
+#: what a worker imports before its first job: everything an episode runs (the
+#: first episode of a cold process otherwise spent about a second importing)
+EPISODE_MODULES = (
+    "engine.runtime",
+    "engine.policies.presets",
+    "corelnav.backends",
+    "corelnav.providers",
+    "corelnav.extras",
+    "adapters.sim.adapter",
+    "adapters.perception",
+    "adapters.models.embedders",
+)
+
+
+def warm_worker(embedders: Sequence[str]) -> None:
+    """Pool initializer: import the episode code and load ``embedders``' models once.
+
+    Runs in each worker process before its first job. Loading changes no answer (a
+    model is the same whenever it is loaded): it only moves the wait out of the episodes.
+    """
+    for module in EPISODE_MODULES:
+        importlib.import_module(module)
+    from corelnav.providers import warm_embedder
+
+    for name in embedders:
+        warm_embedder(name)
+    _WORKER["warmed"] = tuple(embedders)
+
+
+def worker_info() -> dict[str, Any]:
+    """Which process this is, what its initializer warmed, how many jobs it began and how
+    many times it loaded MiniLM (1 in a warmed worker, whatever the number of jobs)."""
+    embedders = sys.modules.get("adapters.models.embedders")
+    loads = int(embedders.MiniLMEmbedder.loads) if embedders is not None else 0
+    return {"pid": os.getpid(), "warmed": list(_WORKER["warmed"]), "jobs": int(_WORKER["jobs"]), "minilm_loads": loads}
+
+
 def run_job(job: Job) -> dict[str, Any]:
     """Run one episode with one method; never raises (failures are results)."""
     t0 = time.perf_counter()
+    _WORKER["jobs"] += 1
     base: dict[str, Any] = {"method": job.method, "suite": job.suite, "index": job.index, "seed": job.seed, "code_version": code_version()}
     try:
         from corelnav.backends import make_adapter
@@ -180,38 +237,88 @@ def run_job(job: Job) -> dict[str, Any]:
         base.update(status="failed", error=f"{type(e).__name__}: {e}\n{traceback.format_exc(limit=3)}"[:4000], score={}, ticks=0)
     base["wall_s"] = time.perf_counter() - t0
     base["job"] = asdict(job)
+    base["worker"] = worker_info()
     return base
 
 
 ResultSink = Callable[[dict[str, Any]], None]
 
 
-def run_local(jobs: Sequence[Job], workers: int, sink: ResultSink) -> None:
-    if workers <= 1:
+def _ready() -> int:
+    """A no-op job: submitting one per worker starts the workers (their initializer) now."""
+    return os.getpid()
+
+
+def embedders_of(embedder: str | None) -> tuple[str, ...]:
+    """The embedders a bench's workers warm: the one asked for, else the missions' default."""
+    from engine.mission import ModelsSpec
+
+    return (embedder or str(ModelsSpec().embedder),)
+
+
+class LocalPool:
+    """The bench's worker processes (spawned, ``workers`` of them), alive for the whole bench.
+
+    Nothing starts until :meth:`start` (a bench whose episodes are all in the store
+    starts no process); then every worker runs :func:`warm_worker` at once, while the
+    caller goes on planning. ``workers <= 1`` runs jobs in this process.
+    """
+
+    def __init__(self, workers: int, embedders: Sequence[str] = ()) -> None:
+        self.workers = workers
+        self.embedders = tuple(embedders)
+        self._executor: ProcessPoolExecutor | None = None
+
+    def start(self) -> None:
+        if self.workers <= 1 or self._executor is not None:
+            return
+        self._executor = ProcessPoolExecutor(max_workers=self.workers, mp_context=get_context("spawn"),
+                                             initializer=warm_worker, initargs=(self.embedders,))
+        # the executor spawns a process per submit while none is idle: one no-op each
+        for _ in range(self.workers):
+            self._executor.submit(_ready)
+
+    @property
+    def executor(self) -> ProcessPoolExecutor:
+        self.start()
+        assert self._executor is not None, "a pool of one worker runs jobs in this process"
+        return self._executor
+
+    def close(self, cancel: bool = False) -> None:
+        """Shut the workers down; ``cancel``: drop queued jobs and do not wait (an error or Ctrl-C)."""
+        if self._executor is not None:
+            self._executor.shutdown(wait=not cancel, cancel_futures=cancel)
+            self._executor = None
+
+
+def run_local(jobs: Sequence[Job], workers: int, sink: ResultSink, pool: LocalPool | None = None) -> None:
+    """Run ``jobs`` on ``pool`` (closed here; by default a new one of ``workers``), results to ``sink``."""
+    pool = pool if pool is not None else LocalPool(workers)
+    if pool.workers <= 1:
         for job in jobs:
             sink(run_job(job))
         return
-    with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
-        pending: set[Future[dict[str, Any]]] = set()
-        it: Iterator[Job] = iter(jobs)
-        try:
+    pending: set[Future[dict[str, Any]]] = set()
+    it: Iterator[Job] = iter(jobs)
+    try:
+        for job in it:
+            pending.add(pool.executor.submit(run_job, job))
+            if len(pending) >= pool.workers * 2:
+                break
+        while pending:
+            done, pending = wait(pending, return_when=FIRST_COMPLETED)
+            for f in sorted(done, key=id):
+                sink(f.result())
             for job in it:
-                pending.add(pool.submit(run_job, job))
-                if len(pending) >= workers * 2:
+                pending.add(pool.executor.submit(run_job, job))
+                if len(pending) >= pool.workers * 2:
                     break
-            while pending:
-                done, pending = wait(pending, return_when=FIRST_COMPLETED)
-                for f in sorted(done, key=id):
-                    sink(f.result())
-                for job in it:
-                    pending.add(pool.submit(run_job, job))
-                    if len(pending) >= workers * 2:
-                        break
-        except BaseException:
-            for f in pending:
-                f.cancel()
-            pool.shutdown(wait=False, cancel_futures=True)
-            raise
+    except BaseException:
+        for f in pending:
+            f.cancel()
+        pool.close(cancel=True)
+        raise
+    pool.close()
 
 
 def connect_scheduler(address: str) -> Any:

@@ -23,9 +23,11 @@ from tqdm import tqdm
 from corelnav.bench import store
 from corelnav.bench.runner import (
     Job,
+    LocalPool,
     budget_of,
     code_version,
     connect_scheduler,
+    embedders_of,
     mission_for,
     mission_hash,
     run_dask,
@@ -112,6 +114,20 @@ def _run(engine: Any, client: Any, suite: str, methods: list[str], episodes: int
     version = code_version()
     jobs = plan_jobs(suite, methods, episodes, seed, sizes, logs_dir, ticks, embedder, overrides, perception, oracle_tasks, parser)
     done = store.done_keys(engine, suite)
+    # the local workers start (and load their models) at the first episode to run,
+    # while the rest is planned: generating the missions takes seconds too
+    pool = LocalPool(workers, embedders_of(embedder)) if executor != "dask" else None
+    try:
+        return _plan_and_run(engine, client, suite, methods, episodes, seed, workers, executor, scheduler, jobs, done, method_ids,
+                             version, json_path, md_path, command, pool)
+    finally:
+        if pool is not None:
+            pool.close(cancel=True)  # after run_local closed it, nothing is left to do
+
+
+def _plan_and_run(engine: Any, client: Any, suite: str, methods: list[str], episodes: int, seed: int, workers: int, executor: str,
+                  scheduler: str | None, jobs: list[Job], done: dict[store.EpisodeKey, str], method_ids: dict[str, int], version: str,
+                  json_path: str | None, md_path: str | None, command: str, pool: LocalPool | None) -> BenchResult:
     missions: dict[tuple[int, int | None], tuple[str, int, int]] = {}
     planned: dict[tuple[int, int | None, str], store.EpisodeKey] = {}
     todo: list[Job] = []
@@ -126,6 +142,8 @@ def _run(engine: Any, client: Any, suite: str, methods: list[str], episodes: int
         status = done.get(key)
         if status is None:
             todo.append(job)
+            if pool is not None:
+                pool.start()  # no-op after the first
         elif status == "ok":
             resumed_ok += 1
         else:
@@ -162,7 +180,7 @@ def _run(engine: Any, client: Any, suite: str, methods: list[str], episodes: int
         if executor == "dask":
             run_dask(todo, workers, scheduler, sink, client=client)
         else:
-            run_local(todo, workers, sink)
+            run_local(todo, workers, sink, pool=pool)
     except KeyboardInterrupt:
         bar.close()
         print(f"interrupted: {bar.n} episodes stored this run; rerun the same command to resume", file=sys.stderr)

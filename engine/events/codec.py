@@ -7,8 +7,11 @@ platform's float formatting, or on which PNG/zlib build encoded an image. So:
   rejects NaN/inf and formats floats with Python's shortest round-trip ``repr``
   (identical on every IEEE-754 platform).
 * Arrays travel as ``{"dtype", "shape", "encoding", "data"}`` with ``data`` in base64:
-  ``png`` (lossless) for uint8 ``HxW``/``HxWx3`` and uint16 ``HxW`` images, ``raw``
-  little-endian bytes for everything else.
+  ``png`` (lossless, DESIGN.md) for uint8 ``HxW``/``HxWx3`` and uint16 ``HxW`` images,
+  ``raw`` little-endian bytes for everything else. PNG is written with zlib level 1 and
+  no row filter (``PNG_OPTIONS``): on these flat synthetic images that is as small as
+  level 3 with filters and about four times faster to encode (a millisecond an image was
+  a tenth of a bench tick, issue 12); any PNG decodes, so logs written before read as ever.
 * ``content_digest`` hashes *decoded* content (arrays by dtype, shape and raw bytes),
   never encoder output.
 """
@@ -19,12 +22,18 @@ import base64
 import hashlib
 import json
 import math
+from functools import lru_cache
 from typing import Annotated, Any
 
 import numpy as np
 from pydantic import PlainSerializer, PlainValidator, WithJsonSchema
 
 _PNG_DTYPES = {np.dtype(np.uint8), np.dtype(np.uint16)}
+#: cv2.imencode options of image payloads: IMWRITE_PNG_COMPRESSION 1, IMWRITE_PNG_FILTER
+#: PNG_FILTER_NONE (the literal values, so the module does not import cv2 to define them);
+#: they change the bytes stored, never what decodes
+PNG_OPTIONS = (16, 1, 19, 8)
+ENCODINGS = ("png", "raw")
 
 
 def _normalize(value: Any) -> Any:
@@ -69,19 +78,35 @@ def _png_encodable(arr: np.ndarray) -> bool:
     return arr.ndim == 3 and arr.shape[2] == 3 and arr.dtype == np.uint8
 
 
-def encode_array(arr: np.ndarray) -> dict[str, Any]:
-    """Encode an array losslessly as a JSON object (PNG for images, raw otherwise)."""
+def _le_bytes(arr: np.ndarray) -> bytes:
+    return np.ascontiguousarray(arr).astype(arr.dtype.newbyteorder("<"), copy=False).tobytes()
+
+
+def encode_png(arr: np.ndarray, options: tuple[int, ...] = PNG_OPTIONS) -> bytes:
+    """The PNG bytes of an image (``options``: cv2.imencode's; tests write older settings)."""
     import cv2  # local: cv2 import is slow and only needed for image payloads
 
+    img = arr[:, :, ::-1] if arr.ndim == 3 else arr  # stored RGB, cv2 writes BGR
+    ok, buf = cv2.imencode(".png", np.ascontiguousarray(img), list(options))
+    if not ok:  # pragma: no cover - cv2 never fails on these dtypes
+        raise ValueError("PNG encoding failed")
+    return bytes(buf.tobytes())
+
+
+def encode_array(arr: np.ndarray, encoding: str | None = None) -> dict[str, Any]:
+    """Encode an array losslessly as a JSON object (PNG for images, raw otherwise).
+
+    ``encoding`` forces one of :data:`ENCODINGS` (``png`` only for images).
+    """
     arr = np.asarray(arr)
-    if _png_encodable(arr):
-        img = arr[:, :, ::-1] if arr.ndim == 3 else arr  # stored RGB, cv2 writes BGR
-        ok, buf = cv2.imencode(".png", np.ascontiguousarray(img), [cv2.IMWRITE_PNG_COMPRESSION, 3])
-        if not ok:  # pragma: no cover - cv2 never fails on these dtypes
-            raise ValueError("PNG encoding failed")
-        encoding, payload = "png", buf.tobytes()
+    image = _png_encodable(arr)
+    encoding = encoding or ("png" if image else "raw")
+    if encoding == "png" and image:
+        payload = encode_png(arr)
+    elif encoding == "raw":
+        payload = _le_bytes(arr)
     else:
-        encoding, payload = "raw", np.ascontiguousarray(arr).astype(arr.dtype.newbyteorder("<")).tobytes()
+        raise ValueError(f"cannot encode a {arr.dtype} array of shape {arr.shape} as {encoding!r}")
     return {
         "dtype": arr.dtype.str.lstrip("<>|="),
         "shape": list(arr.shape),
@@ -138,7 +163,7 @@ ARRAY_JSON_SCHEMA: dict[str, Any] = {
     "properties": {
         "dtype": {"type": "string"},
         "shape": {"type": "array", "items": {"type": "integer"}},
-        "encoding": {"type": "string", "enum": ["png", "raw"]},
+        "encoding": {"type": "string", "enum": list(ENCODINGS)},
         "data": {"type": "string", "contentEncoding": "base64"},
     },
     "required": ["dtype", "shape", "encoding", "data"],
@@ -156,49 +181,79 @@ Array = Annotated[
 # --------------------------------------------------------------------------- digests
 
 
-def _digest_update(h: Any, value: Any) -> None:
-    """Feed decoded content into a hash: arrays by dtype/shape/bytes, the rest canonically.
+@lru_cache(maxsize=4096)
+def _key_bytes(key: str) -> bytes:
+    """``canonical_json`` of a dict key and the colon after it (keys are mostly field names)."""
+    return json.dumps(key).encode() + b":"
 
-    Scalars take a fast path with exactly the bytes ``canonical_json`` would give them.
-    """
+
+def _str_bytes(value: str) -> bytes:
+    """``json.dumps(value)`` as bytes; printable ASCII without quotes or backslashes (nearly
+    every string of an event) is quoted as it is, which is exactly what ``json.dumps`` writes."""
+    if value.isascii() and value.isprintable() and '"' not in value and "\\" not in value:
+        return b'"' + value.encode("ascii") + b'"'
+    return json.dumps(value).encode()
+
+
+def _array_bytes(arr: np.ndarray) -> np.ndarray:
+    """The array's little-endian bytes as a contiguous array (hashlib reads its buffer: no copy
+    where it is already contiguous and little-endian, as every decoded array is)."""
+    data = np.ascontiguousarray(arr)
+    return data if data.dtype.byteorder != ">" else data.astype(data.dtype.newbyteorder("<"))
+
+
+def _digest_parts(value: Any, out: list[Any]) -> None:
+    """The bytes decoded content is hashed as, in order, appended to ``out``: arrays by
+    dtype/shape/bytes, the rest canonically (scalars: exactly the bytes ``canonical_json``
+    gives them). Collected, not hashed one by one: an event's hundreds of small pieces
+    go to the hash in a few calls (a frame's digest took a millisecond, issue 12)."""
     if value is None:
-        h.update(b"null")
+        out.append(b"null")
     elif value is True:
-        h.update(b"true")
+        out.append(b"true")
     elif value is False:
-        h.update(b"false")
+        out.append(b"false")
     elif type(value) is int:
-        h.update(str(value).encode())
+        out.append(str(value).encode())
     elif type(value) is float:
         if not math.isfinite(value):
             raise ValueError(f"non-finite float {value!r} cannot be stored canonically")
-        h.update(repr(0.0 if value == 0.0 else value).encode())
+        out.append(repr(0.0 if value == 0.0 else value).encode())
     elif type(value) is str:
-        h.update(json.dumps(value).encode())
+        out.append(_str_bytes(value))
     elif isinstance(value, np.ndarray):
-        h.update(b"A")
-        h.update(value.dtype.str.lstrip("<>|=").encode())
-        h.update(repr(tuple(value.shape)).encode())
-        h.update(np.ascontiguousarray(value).astype(value.dtype.newbyteorder("<")).tobytes())
+        out.append(b"A" + value.dtype.str.lstrip("<>|=").encode() + repr(tuple(value.shape)).encode())
+        out.append(_array_bytes(value))
     elif isinstance(value, dict):
-        h.update(b"{")
+        out.append(b"{")
         for k in sorted(value):
-            h.update(json.dumps(str(k)).encode())  # = canonical_json of a string key
-            h.update(b":")
-            _digest_update(h, value[k])
-        h.update(b"}")
+            out.append(_key_bytes(str(k)))  # = canonical_json of a string key, then ":"
+            _digest_parts(value[k], out)
+        out.append(b"}")
     elif isinstance(value, list | tuple):
-        h.update(b"[")
+        out.append(b"[")
         for v in value:
-            _digest_update(h, v)
-            h.update(b",")
-        h.update(b"]")
+            _digest_parts(v, out)
+            out.append(b",")
+        out.append(b"]")
     else:
-        h.update(canonical_json(value).encode())
+        out.append(canonical_json(value).encode())
 
 
 def content_digest(values: Any, h: Any = None) -> Any:
     """Return an updated sha256 over decoded content (see module docstring)."""
     h = h if h is not None else hashlib.sha256()
-    _digest_update(h, values)
+    parts: list[Any] = []
+    _digest_parts(values, parts)
+    small: list[bytes] = []
+    for part in parts:
+        if type(part) is bytes:
+            small.append(part)
+            continue
+        if small:  # the bytes before an array, in one call
+            h.update(b"".join(small))
+            small.clear()
+        h.update(part)
+    if small:
+        h.update(b"".join(small))
     return h

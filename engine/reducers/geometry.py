@@ -9,6 +9,7 @@ along its yaw); depth is camera-z (not range) in millimetres, 0 = no return.
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 
@@ -40,17 +41,47 @@ def backproject(
     applied here. ``mask`` selects pixels (e.g. one instance); ``stride`` subsamples rows
     and columns.
     """
-    sx, sy = pixel_rays(camera)
+    b = backproject_xyz(depth_mm, camera, pose, mask, stride)
+    return np.stack([b.x, b.y, b.z], axis=1), np.stack([b.rows * stride, b.cols * stride], axis=1)
+
+
+class BackProjected(NamedTuple):
+    """:func:`backproject`'s points as contiguous coordinate arrays, with their pixels.
+
+    ``rows`` and ``cols`` index the strided image (multiply by the stride for the
+    full one); the points come in row-major pixel order, as ``np.nonzero`` gives them.
+    """
+
+    x: np.ndarray
+    y: np.ndarray
+    z: np.ndarray
+    rows: np.ndarray
+    cols: np.ndarray
+    #: the strided image's valid pixels (``depth > 0`` and the mask), shape (H', W')
+    valid: np.ndarray
+
+
+def backproject_xyz(
+    depth_mm: np.ndarray, camera: CameraIntrinsics, pose: Pose, mask: np.ndarray | None = None, stride: int = 1
+) -> BackProjected:
+    """The numbers of :func:`backproject`, without stacking them (callers that read one
+    coordinate at a time skip a copy and strided reads).
+
+    A pixel's ray slopes depend on its column (x) and its row (y) only, so they are
+    looked up in the per-column and per-row vectors rather than in full (H, W) grids:
+    the same float64 values, multiplied in the same order, for a fraction of the
+    indexing (this runs for every frame a robot sees, issue 12).
+    """
+    u = (np.arange(camera.width, dtype=np.float64) - camera.cx) / camera.fx
+    v = (np.arange(camera.height, dtype=np.float64) - camera.cy) / camera.fy
     d = depth_mm[::stride, ::stride].astype(np.float64) / 1000.0
-    sx = sx[::stride, ::stride]
-    sy = sy[::stride, ::stride]
     valid = d > 0.0
     if mask is not None:
         valid &= mask[::stride, ::stride]
     rows, cols = np.nonzero(valid)
-    z = d[rows, cols]
-    xc = sx[rows, cols] * z
-    yc = sy[rows, cols] * z
+    z = d[valid]  # = d[rows, cols]: boolean indexing walks the same row-major order
+    xc = u[::stride][cols] * z
+    yc = v[::stride][rows] * z
     cam = camera_pose(pose, camera)
     if camera.pitch != 0.0:
         # optical axis tilted down by pitch: forward = z cos - y sin, up = -(z sin + y cos)
@@ -62,8 +93,7 @@ def backproject(
     wx = cam.x + z * c + xc * s
     wy = cam.y + z * s - xc * c
     wz = camera.height_m + up
-    pts = np.stack([wx, wy, wz], axis=1)
-    return pts, np.stack([rows * stride, cols * stride], axis=1)
+    return BackProjected(wx, wy, wz, rows, cols, valid)
 
 
 def column_headings(camera: CameraIntrinsics, pose: Pose) -> np.ndarray:

@@ -61,3 +61,66 @@ def test_corrupt_png_payload_is_an_error() -> None:
     enc["data"] = enc["data"][:10] + "AAAA" + enc["data"][14:]
     with pytest.raises(ValueError):
         decode_array(enc)
+
+
+IMAGES = [
+    np.random.default_rng(3).integers(0, 65535, (120, 160)).astype(np.uint16),  # depth / instance ids
+    np.random.default_rng(4).integers(0, 255, (120, 160, 3)).astype(np.uint8),  # RGB
+    np.zeros((7, 5), np.uint8),
+]
+
+
+@pytest.mark.parametrize("img", IMAGES, ids=["uint16", "rgb", "flat"])
+def test_images_are_stored_as_fast_png_and_decode_to_the_same_content(img: np.ndarray) -> None:
+    import base64
+
+    from engine.events.codec import PNG_OPTIONS
+
+    enc = encode_array(img)
+    assert enc["encoding"] == "png" and base64.b64decode(enc["data"]).startswith(b"\x89PNG")
+    back = decode_array(json.loads(json.dumps(enc)))
+    assert back.dtype == img.dtype and back.shape == img.shape and np.array_equal(back, img)
+    assert encode_array(img) == enc  # deterministic: the same array always gives the same payload
+    assert content_digest({"img": back}).hexdigest() == content_digest({"img": img}).hexdigest()
+    # the settings are zlib level 1 and no row filter (the literal cv2 option values)
+    import cv2
+
+    assert PNG_OPTIONS == (cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_NONE)
+
+
+@pytest.mark.parametrize("img", IMAGES, ids=["uint16", "rgb", "flat"])
+def test_pngs_of_older_logs_decode_with_the_same_digest(img: np.ndarray) -> None:
+    """Logs written before held PNGs at zlib level 3 with filters: other bytes, the same content."""
+    import base64
+
+    from engine.events.codec import encode_png
+
+    old = dict(encode_array(img))
+    old["data"] = base64.b64encode(encode_png(img, (16, 3))).decode()
+    assert old["data"] != encode_array(img)["data"] or img.size < 100
+    back = decode_array(json.loads(json.dumps(old)))
+    assert np.array_equal(back, img) and back.dtype == img.dtype
+    assert content_digest(back).hexdigest() == content_digest(decode_array(encode_array(img))).hexdigest()
+
+
+def test_a_float_array_cannot_be_forced_into_png() -> None:
+    with pytest.raises(ValueError, match="cannot encode"):
+        encode_array(np.ones((2, 2), np.float32), encoding="png")
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.recursive(st.none() | st.booleans() | st.integers() | st.floats(allow_nan=False, allow_infinity=False) | st.text(),
+                    lambda kids: st.lists(kids, max_size=4) | st.dictionaries(st.text(max_size=6), kids, max_size=4), max_leaves=20))
+def test_the_digest_of_plain_content_is_the_sha256_of_its_canonical_json(value: object) -> None:
+    """The digest's byte stream of scalars, lists and dicts is ``canonical_json`` itself (lists
+    with a comma after every item): its fast paths (strings, keys) must write exactly that."""
+    import hashlib
+
+    def canon(v: object) -> str:
+        if isinstance(v, list):
+            return "[" + "".join(canon(x) + "," for x in v) + "]"
+        if isinstance(v, dict):
+            return "{" + "".join(json.dumps(str(k)) + ":" + canon(v[k]) for k in sorted(v)) + "}"
+        return canonical_json(v)
+
+    assert content_digest(value).hexdigest() == hashlib.sha256(canon(value).encode()).hexdigest()
