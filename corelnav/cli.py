@@ -279,8 +279,6 @@ def run(mission_path: str, out: str | None, seed: int | None, preset: str, sets:
     gateway = build_gateway(mission.models, llm=llm)  # before the adapter: a bad key is bad input, nothing to undo
     adapter = make_adapter(mission)
     store = SnapshotStore(snapshot_dir(out_path)) if snapshot_every > 0 else None
-    if store is not None:
-        store.clear()  # an earlier run's, keyed by another file's bytes: never used, only in the way
     with watch(view) as viewer:  # --view: a listener on the recorded events, closed however the run ends
         result = run_mission(mission, adapter, policy, gateway, out=out_path, ticks=ticks, models_info=models_info(mission.models),
                              listeners=viewer.listeners, on_tick=viewer.on_tick, inputs=[mission_path], snapshots=store,

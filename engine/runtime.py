@@ -319,6 +319,10 @@ def run_mission(
     if ticks is not None and ticks < mission.budget_ticks:
         mission = mission.model_copy(update={"budget_ticks": max(1, ticks)})
     rec = Recorder(open_writer(out, mission, policy.preset, inputs=inputs), listeners=listeners)
+    if snapshots is not None and rec.writer is not None:
+        # an earlier run's, keyed by another file's bytes: never used, only in the way (the
+        # writer holds the output's lock now, so a second run of the same --out, refused, clears nothing)
+        snapshots.clear()
 
     def prologue() -> None:
         rec.record(mission_started(mission, policy, models_info))

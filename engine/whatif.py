@@ -181,6 +181,9 @@ def whatif(
     }
     inputs = [parent_path] if parent_path else []
     writer = open_writer(out, mission, policy.preset, {FORK_METADATA: json.dumps(fork_meta, sort_keys=True)}, inputs)
+    fork_store = SnapshotStore(f"{out}.snap") if out is not None else None
+    if fork_store is not None:
+        fork_store.clear()  # an earlier fork's of this --out (the writer holds its lock now)
     rec = Recorder(writer)
     adapter = make_adapter(mission)
     new_start = start.model_copy(
@@ -211,7 +214,6 @@ def whatif(
         timing.parts["start_s"] = clock() - t0
 
     budget = from_tick + 1 + ticks if ticks is not None else None
-    fork_store = SnapshotStore(f"{out}.snap") if out is not None else None
     return run_loop(rec, mission, adapter, policy, gateway, out, from_tick, budget, prologue, on_tick,
                     snapshots=fork_store, snapshot_every=snapshot_every)
 

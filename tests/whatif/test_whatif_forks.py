@@ -149,3 +149,20 @@ def test_whatif_ticks_limits_the_continuation(parent: Path, tmp_path: Path) -> N
     info = _whatif(parent, tmp_path / "f.mcap", "--from-tick", "12", "--ticks", "3")
     events, _ = read_log(tmp_path / "f.mcap")
     assert max(e.tick for e in events) == 15 and info["outcome"]["ticks"] == 15
+
+
+def test_a_rerun_to_the_same_log_replaces_its_snapshots_and_none_can_be_asked_for(parent: Path, tmp_path: Path) -> None:
+    from engine.events.log import read_log as _read
+    from engine.snapshots import SnapshotStore, snapshot_dir
+
+    mission = tmp_path / "m.json"
+    mission.write_text(json.dumps(_read(parent)[0][0].mission))  # type: ignore[attr-defined]
+    out = tmp_path / "r.mcap"
+    for ticks in ("25", "12"):
+        res = CliRunner().invoke(main, ["run", str(mission), "--out", str(out), "--ticks", ticks])
+        assert res.exit_code == 0, res.output
+    # the second run's only: ticks 10 and its end (the first run's 20 and 24 are gone)
+    assert sorted(e.tick for e in SnapshotStore(snapshot_dir(out)).entries()) == [10, 11]
+    bare = tmp_path / "bare.mcap"
+    res = CliRunner().invoke(main, ["run", str(mission), "--out", str(bare), "--ticks", "12", "--snapshot-every", "0"])
+    assert res.exit_code == 0 and not snapshot_dir(bare).exists()
