@@ -54,21 +54,22 @@ class Solution:
 
 
 def _bitsets(sets: list[np.ndarray], weight: np.ndarray) -> np.ndarray:
-    """Rows of packed uint64 bits, one bit per map cell: coarse cell ``u`` owns ``weight[u]`` bits."""
+    """Rows of packed uint64 bits, one bit per map cell: coarse cell ``u`` owns ``weight[u]`` bits.
+
+    Each coarse cell's bits are all set or all clear, so the rows are a membership
+    matrix over the coarse cells with every column repeated ``weight[u]`` times (one
+    ``np.repeat``; cells in no set own no bits: they are outside the universe).
+    """
     universe = np.unique(np.concatenate(sets)) if sets else np.zeros(0, dtype=np.int64)
     w = weight.reshape(-1)[universe].astype(np.int64)
-    start = np.concatenate(([0], np.cumsum(w)))
-    n_bits = int(start[-1])
+    n_bits = int(w.sum())
     n_words = max(1, (n_bits + 63) // 64)
+    member = np.zeros((len(sets), universe.size), dtype=bool)
+    if sets:
+        rows = np.repeat(np.arange(len(sets)), [s.size for s in sets])
+        member[rows, np.searchsorted(universe, np.concatenate(sets))] = True
     out = np.zeros((len(sets), n_words * 64), dtype=bool)
-    for i, s in enumerate(sets):
-        if s.size == 0:
-            continue
-        pos = np.searchsorted(universe, s)
-        lens = w[pos]
-        base = np.repeat(start[pos], lens)
-        offs = np.arange(int(lens.sum())) - np.repeat(np.cumsum(lens) - lens, lens)
-        out[i, base + offs] = True
+    out[:, :n_bits] = np.repeat(member, w, axis=1)
     return np.packbits(out, axis=1, bitorder="little").view(np.uint64)
 
 
@@ -106,6 +107,8 @@ class JointProblem:
         self.valid = (fid[:, None] != fid[None, :]) & (eu >= cfg.min_separation_m - 1e-9)
         self.dgeo = _dgeo(ctx, self.cands, cfg.sep_cap_m, eu)
         self.conflict = _conflicts(ctx, self.cands, cfg.conflict_cell_m)
+        #: ``_partial``'s memo: robot prefix -> valid tuples and their unions (or None)
+        self._partials: dict[tuple[str, ...], tuple[np.ndarray, np.ndarray, np.ndarray] | None] = {}
 
     def index_of(self, cand: Candidate) -> int:
         """Pool index of ``cand`` (by identity); -1 when absent."""
@@ -117,13 +120,20 @@ class JointProblem:
     def tuples_count(self, robots: Sequence[str]) -> int:
         return int(np.prod([len(self.options[r]) for r in robots])) if robots else 0
 
-    def score(self, picks: np.ndarray) -> np.ndarray:
-        """``Q_A`` (Eq. 4) of each row of ``picks`` (T, m) of pool indices (validity not checked)."""
+    def score(self, picks: np.ndarray, unions: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+        """``Q_A`` (Eq. 4) of each row of ``picks`` (T, m) of pool indices (validity not checked).
+
+        ``unions``: the rows' ``U_i(f_i)`` and ``V^end_i(f_i)`` bitset unions when the caller
+        has them (``union_bits``; the beam extends its partial tuples' unions by one
+        candidate instead of OR-ing all of them again); bitwise OR is exact, so ``Q`` is
+        the same either way.
+        """
         cfg = self.cfg
         picks = np.asarray(picks, dtype=np.int64).reshape(picks.shape[0], -1)
         m = picks.shape[1]
-        g_u = _popcount(np.bitwise_or.reduce(self.ubits[picks], axis=1))
-        g_e = _popcount(np.bitwise_or.reduce(self.ebits[picks], axis=1))
+        ub, eb = unions if unions is not None else self.union_bits(picks)
+        g_u = _popcount(ub)
+        g_e = _popcount(eb)
         g = g_u + self.eta * g_e
         pairs = list(itertools.combinations(range(m), 2))
         denom = max(1, len(pairs))
@@ -142,6 +152,10 @@ class JointProblem:
             - cfg.w_c * (csum / denom)
         )
         return np.asarray(q)
+
+    def union_bits(self, picks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Bitset unions of ``U_i(f_i)`` and of ``V^end_i(f_i)`` over each row of ``picks`` (T, m)."""
+        return np.bitwise_or.reduce(self.ubits[picks], axis=1), np.bitwise_or.reduce(self.ebits[picks], axis=1)
 
     def terms(self, picks: Sequence[int]) -> dict[str, float]:
         """Every Eq. 4 term of one tuple (for tests and the log)."""
@@ -170,33 +184,88 @@ class JointProblem:
     # ------------------------------------------------------------------ search
 
     def exhaustive(self, robots: Sequence[str]) -> Solution | None:
-        """The best valid tuple over ``robots`` by enumeration (ties: lexicographic picks)."""
+        """The best valid tuple over ``robots`` by enumeration (ties: lexicographic picks).
+
+        The tuples are enumerated robot by robot in lexicographic order, a partial tuple
+        dropped as soon as one of its pairs is invalid (every pair of a valid tuple is
+        valid), each carrying its bitset unions (``score``'s ``unions``): the same valid
+        tuples in the same order as enumerating all and filtering, so the same ``Q``, but
+        without OR-ing all ``m`` rows of bits of every tuple again.
+        """
         if not robots or any(not self.options[r] for r in robots):
             return None
-        grids = np.meshgrid(*[np.array(self.options[r]) for r in robots], indexing="ij")
-        picks = np.stack([g.reshape(-1) for g in grids], axis=1)
-        picks = picks[self.is_valid(picks)]
-        if picks.shape[0] == 0:
+        got = self._partial(tuple(robots), keep=False)
+        if got is None:
             return None
-        q = self.score(picks)
+        picks, ub, eb = got
+        q = self.score(picks, (ub, eb))
         i = int(np.argmax(q))  # first maximum = lexicographically smallest picks
         return Solution(tuple(robots), tuple(int(x) for x in picks[i]), float(q[i]))
+
+    def _partial(self, robots: tuple[str, ...], keep: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """``exhaustive``'s valid tuples over ``robots`` (in order) with their bitset unions.
+
+        Memoized per robot prefix (read-only arrays): the tuples after the first ``k``
+        robots depend on those robots alone, and ``solve_largest`` enumerates subsets in
+        lexicographic order, so subsets that share a prefix extend the same arrays (the
+        same rows in the same order as enumerating each subset from scratch). ``keep``:
+        memoize this result too (``exhaustive`` does not keep its full tuples: they are
+        the largest arrays and no other subset extends them).
+        """
+        if robots in self._partials:
+            return self._partials[robots]
+        if not robots:
+            out: tuple[np.ndarray, np.ndarray, np.ndarray] | None = (
+                np.zeros((1, 0), dtype=np.int64),
+                np.zeros((1, self.ubits.shape[1]), dtype=self.ubits.dtype),
+                np.zeros((1, self.ebits.shape[1]), dtype=self.ebits.dtype),
+            )
+        else:
+            prev = self._partial(robots[:-1])
+            out = None
+            if prev is not None:
+                picks, ub, eb = prev
+                opts = np.array(self.options[robots[-1]], dtype=np.int64)
+                parent = np.repeat(np.arange(picks.shape[0]), opts.size)
+                new = np.tile(opts, picks.shape[0])
+                ok = np.ones(parent.size, dtype=bool)
+                for a in range(picks.shape[1]):
+                    ok &= self.valid[picks[parent, a], new]
+                parent, new = parent[ok], new[ok]
+                if parent.size:
+                    out = (np.concatenate([picks[parent], new[:, None]], axis=1), ub[parent] | self.ubits[new], eb[parent] | self.ebits[new])
+        if not keep:
+            return out
+        if out is not None:
+            for arr in out:
+                arr.setflags(write=False)
+        if len(self._partials) >= 512:
+            self._partials.clear()
+        self._partials[robots] = out
+        return out
 
     def beam(self, robots: Sequence[str], width: int) -> Solution | None:
         """Beam search: extend partial tuples robot by robot, keep the ``width`` best by Q."""
         if not robots or any(not self.options[r] for r in robots):
             return None
         beam = np.zeros((1, 0), dtype=np.int64)
+        # the beam's unions of U and V^end bits, extended by one candidate per step
+        ub = np.zeros((1, self.ubits.shape[1]), dtype=self.ubits.dtype)
+        eb = np.zeros((1, self.ebits.shape[1]), dtype=self.ebits.dtype)
         for r in robots:
             opts = np.array(self.options[r], dtype=np.int64)
-            ext = np.concatenate([np.repeat(beam, opts.size, axis=0), np.tile(opts, beam.shape[0])[:, None]], axis=1)
-            ext = ext[self.is_valid(ext)]
+            parent = np.repeat(np.arange(beam.shape[0]), opts.size)
+            new = np.tile(opts, beam.shape[0])
+            ext = np.concatenate([beam[parent], new[:, None]], axis=1)
+            valid = self.is_valid(ext)
+            ext, parent, new = ext[valid], parent[valid], new[valid]
             if ext.shape[0] == 0:
                 return None
-            q = self.score(ext)
+            ub, eb = ub[parent] | self.ubits[new], eb[parent] | self.ebits[new]
+            q = self.score(ext, (ub, eb))
             order = np.lexsort((np.arange(q.size), -q))[:width]
-            beam = ext[order]
-        q = self.score(beam)
+            beam, ub, eb = ext[order], ub[order], eb[order]
+        q = self.score(beam, (ub, eb))
         i = int(np.argmax(q))
         return Solution(tuple(robots), tuple(int(x) for x in beam[i]), float(q[i]))
 
@@ -207,9 +276,14 @@ class JointProblem:
         return self.beam(robots, self.cfg.beam_width)
 
     def solve_largest(self, robots: Sequence[str]) -> Solution | None:
-        """The full set if feasible, else the best over ALL largest feasible subsets."""
+        """The full set if feasible, else the best over ALL largest feasible subsets.
+
+        Subset sizes above ``max_team`` are skipped: no subset that large has a valid
+        tuple, so every search there would return ``None`` (a beam only returns valid
+        tuples), and the result is that of trying them all.
+        """
         robots = [r for r in robots if self.options.get(r)]
-        for m in range(len(robots), 0, -1):
+        for m in range(min(len(robots), self.max_team(robots)), 0, -1):
             best: Solution | None = None
             for subset in itertools.combinations(robots, m):
                 sol = self.solve(subset)
@@ -218,6 +292,51 @@ class JointProblem:
             if best is not None:
                 return best
         return None
+
+
+    def max_team(self, robots: Sequence[str]) -> int:
+        """The most of ``robots`` that some valid tuple can serve at once (0 without options).
+
+        A valid tuple takes one option per robot with every pair valid (``valid``), so this
+        is the largest such choice over subsets of the robots: a depth-first search robot
+        by robot (take one of its options compatible with those taken, or skip it) on
+        bitmasks of compatible options, cut where even every remaining robot with a
+        compatible option could not beat the best found.
+        """
+        per_robot = [list(self.options.get(r, ())) for r in robots]
+        nodes = [o for opts in per_robot for o in opts]
+        if not nodes:
+            return 0
+        idx = np.array(nodes, dtype=np.int64)
+        owner = np.repeat(np.arange(len(robots)), [len(opts) for opts in per_robot])
+        joined = self.valid[idx[:, None], idx[None, :]] & self.valid[idx[None, :], idx[:, None]] & (owner[:, None] != owner[None, :])
+        adj = [sum(1 << int(b) for b in np.flatnonzero(row)) for row in joined]
+        own: list[int] = []
+        start = 0
+        for opts in per_robot:
+            own.append(((1 << len(opts)) - 1) << start)
+            start += len(opts)
+        n = len(robots)
+        best = 0
+
+        def search(k: int, cand: int, size: int) -> None:
+            nonlocal best
+            if best == n or size + n - k <= best:
+                return  # (the second: even every remaining robot could not beat ``best``)
+            if size + sum(1 for j in range(k, n) if cand & own[j]) <= best:
+                return
+            if k == n:
+                best = size
+                return
+            mine = cand & own[k]
+            while mine:
+                low = mine & -mine
+                search(k + 1, cand & adj[low.bit_length() - 1], size + 1)
+                mine ^= low
+            search(k + 1, cand, size)
+
+        search(0, (1 << len(nodes)) - 1, 0)
+        return best
 
 
 def optimality_gap(problem: JointProblem, robots: Sequence[str], width: int) -> dict[str, float]:
@@ -243,7 +362,14 @@ def _dgeo(ctx: FrontierContext, cands: list[Candidate], cap: float, eu: np.ndarr
     hp, wp = -(-h // k) * k, -(-w // k) * k
     pad = np.zeros((hp, wp), dtype=bool)
     pad[:h, :w] = ctx.trav
-    coarse = np.asarray(pad.reshape(hp // k, k, wp // k, k).any(axis=(1, 3)))
+    # any() over each k x k block, as ORs of strided slices (exact; a multi-axis any() over
+    # the 4-d reshape was most of this function's cost)
+    cols = pad[:, 0::k].copy()
+    for j in range(1, k):
+        cols |= pad[:, j::k]
+    coarse = cols[0::k].copy()
+    for j in range(1, k):
+        coarse |= cols[j::k]
     graph = build_graph(coarse, ctx.occ.resolution * k)
     if graph is None:
         return out
@@ -252,34 +378,45 @@ def _dgeo(ctx: FrontierContext, cands: list[Candidate], cap: float, eu: np.ndarr
     uniq = sorted(set(cells))
     dist, _ = fields_from(graph, uniq, limit=cap)
     row = {cell: i for i, cell in enumerate(uniq)}
-    for a in range(n):
-        for b in range(a + 1, n):
-            ca, cb = cells[a], cells[b]
-            if comp[ca] != comp[cb]:
-                d = min(eu[a, b], cap)
-            else:
-                d = float(dist[row[ca], graph.node(cb)])
-                d = min(d, cap) if math.isfinite(d) else cap
-            out[a, b] = out[b, a] = d
+    # every pair at once: the geodesic from a's row to b's node (cap where unreachable or
+    # beyond), Euclidean (capped) across components; pair (a, b), a < b, sets both entries
+    src = np.array([row[cell] for cell in cells], dtype=np.int64)
+    dst = np.array([graph.node(cell) for cell in cells], dtype=np.int64)
+    lab = np.array([comp[cell] for cell in cells])
+    geo = dist[src[:, None], dst[None, :]]
+    geo = np.where(np.isfinite(geo), np.minimum(geo, cap), cap)
+    pair = np.where(lab[:, None] != lab[None, :], np.minimum(eu, cap), geo)
+    ia, ib = np.triu_indices(n, 1)
+    out[ia, ib] = pair[ia, ib]
+    out[ib, ia] = pair[ia, ib]
     return out
 
 
 def _conflicts(ctx: FrontierContext, cands: list[Candidate], cell_m: float) -> np.ndarray:
-    """Pairwise corridor conflict ``C = |B_a ∩ B_b| / min(|B_a|, |B_b|)`` of path buckets."""
+    """Pairwise corridor conflict ``C = |B_a ∩ B_b| / min(|B_a|, |B_b|)`` of path buckets.
+
+    Zero for two candidates of one robot and where either path is empty. The
+    intersection sizes of all pairs come from one product of the candidates' bucket
+    incidence matrix with itself (exact integer counts).
+    """
     n = len(cands)
     out = np.zeros((n, n))
     k = max(1, int(round(cell_m / ctx.occ.resolution)))
     w = ctx.occ.shape[1]
     wb = -(-w // k)
     buckets = [np.unique((c.path // w) // k * wb + (c.path % w) // k) for c in cands]
-    for a in range(n):
-        for b in range(a + 1, n):
-            if cands[a].robot == cands[b].robot:
-                continue
-            den = min(buckets[a].size, buckets[b].size)
-            if den == 0:
-                continue
-            out[a, b] = out[b, a] = np.intersect1d(buckets[a], buckets[b], assume_unique=True).size / den
+    sizes = np.array([b.size for b in buckets], dtype=np.int64)
+    if n < 2 or not sizes.any():
+        return out
+    ids, col = np.unique(np.concatenate(buckets), return_inverse=True)
+    incidence = np.zeros((n, ids.size), dtype=np.int64)
+    incidence[np.repeat(np.arange(n), sizes), col.reshape(-1)] = 1
+    shared = incidence @ incidence.T
+    den = np.minimum(sizes[:, None], sizes[None, :])
+    robots = np.array([c.robot for c in cands])
+    use = (robots[:, None] != robots[None, :]) & (den > 0)
+    np.fill_diagonal(use, False)
+    out[use] = shared[use] / den[use]
     return out
 
 

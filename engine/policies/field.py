@@ -28,7 +28,7 @@ import numpy as np
 
 from engine.events.types import TaskSpec
 from engine.policies.config import FieldConfig
-from engine.reducers.state import FREE, MissionState, TaskState
+from engine.reducers.state import FREE, InstanceRecord, MissionState, TaskState
 
 TaskLike = TaskState | TaskSpec
 
@@ -61,7 +61,36 @@ def instance_xy(state: MissionState, inst_id: int) -> tuple[float, float]:
     return (c[0], c[1])
 
 
+#: the last few ``instance_descriptions`` results: (instances dict, its items, radius, most, texts)
+_DESCRIPTIONS: list[tuple[dict[int, InstanceRecord], tuple[tuple[int, InstanceRecord], ...], float, int, dict[int, str]]] = []
+_DESCRIPTIONS_KEPT = 4
+
+
 def instance_descriptions(state: MissionState, radius: float = 2.0, most: int = 3) -> dict[int, str]:
+    """``d_j`` for every instance (see :func:`_describe`), remembered for the last few states.
+
+    Why: one policy call asks for them several times (the embeddings stage, then the
+    field of every open task), and the rounds of a tick share their instances; the
+    pairwise distances and sorts are most of a cheap tick's cost. A result is reused
+    only for the very same instance records (identity of the dict and of every record,
+    which are immutable), so it is always what :func:`_describe` returns.
+    """
+    inst = state.instances
+    items = tuple(inst.items())
+    for held, held_items, r, m, out in _DESCRIPTIONS:
+        if held is inst and r == radius and m == most and _same_items(held_items, items):
+            return dict(out)
+    out = _describe(state, radius, most)
+    _DESCRIPTIONS.insert(0, (inst, items, radius, most, out))
+    del _DESCRIPTIONS[_DESCRIPTIONS_KEPT:]
+    return dict(out)
+
+
+def _same_items(a: tuple[tuple[int, InstanceRecord], ...], b: tuple[tuple[int, InstanceRecord], ...]) -> bool:
+    return len(a) == len(b) and all(ka == kb and ra is rb for (ka, ra), (kb, rb) in zip(a, b, strict=True))
+
+
+def _describe(state: MissionState, radius: float, most: int) -> dict[int, str]:
     """``d_j`` for every instance: ``"<category> near <c1>, <c2>"`` (one pass, vectorized).
 
     Nearby = the ``most`` nearest other categories among instances whose planar centre

@@ -256,51 +256,127 @@ def extract_paths(pred: np.ndarray, goals: np.ndarray) -> list[np.ndarray]:
     return out
 
 
+def reachable(trav: np.ndarray, a: Cell, b: Cell) -> bool:
+    """Whether traversable cell ``b`` can be reached from traversable cell ``a`` over ``trav``.
+
+    Why 4-connected components suffice: a diagonal move is allowed only when both
+    orthogonal neighbours are traversable, so every diagonal step has an orthogonal
+    detour and the 8-move graph of ``astar``/``distance_field`` connects exactly the
+    4-connected components of ``trav``. Labelling them (scipy, on the traversable
+    bounding box) is far cheaper than a search that has to exhaust a component to learn
+    that the goal lies outside it.
+    """
+    box = _bbox(trav)
+    if box is None:
+        return False
+    r0, r1, c0, c1 = box
+    if not (r0 <= a[0] < r1 and c0 <= a[1] < c1 and r0 <= b[0] < r1 and c0 <= b[1] < c1):
+        return False
+    labels, _ = ndimage.label(trav[r0:r1, c0:c1])
+    la = labels[a[0] - r0, a[1] - c0]
+    return bool(la != 0 and la == labels[b[0] - r0, b[1] - c0])
+
+
+def _move_masks(sub: np.ndarray) -> np.ndarray:
+    """Per cell of ``sub`` padded by one cell: bit ``k`` set where ``MOVES[k]`` is allowed
+    (both cells traversable; a diagonal also needs both orthogonal neighbours)."""
+    h, w = sub.shape
+    pad = np.zeros((h + 2, w + 2), dtype=bool)
+    pad[1:-1, 1:-1] = sub
+    mask = np.zeros((h + 2, w + 2), dtype=np.uint8)
+    for k, (dr, dc) in enumerate(MOVES):
+        ok = sub & pad[1 + dr : h + 1 + dr, 1 + dc : w + 1 + dc]
+        if dr != 0 and dc != 0:
+            ok &= pad[1 + dr : h + 1 + dr, 1 : w + 1] & pad[1 : h + 1, 1 + dc : w + 1 + dc]
+        mask[1:-1, 1:-1] |= ok.astype(np.uint8) << k
+    return mask
+
+
+_BY_MASK: dict[tuple[int, float], list[tuple[tuple[int, int, int, float], ...]]] = {}
+
+
+def _moves_by_mask(wp: int, resolution: float) -> list[tuple[tuple[int, int, int, float], ...]]:
+    """Per move mask (``_move_masks``): the allowed ``(flat offset, dr, dc, step)``, memoized."""
+    key = (wp, resolution)
+    got = _BY_MASK.get(key)
+    if got is None:
+        step_o = resolution * 1.0
+        step_d = resolution * math.sqrt(2.0)
+        moves = [(dr * wp + dc, dr, dc, step_o if k < 4 else step_d) for k, (dr, dc) in enumerate(MOVES)]
+        got = [tuple(mv for k, mv in enumerate(moves) if bits >> k & 1) for bits in range(256)]
+        if len(_BY_MASK) >= 64:
+            _BY_MASK.clear()
+        _BY_MASK[key] = got
+    return got
+
+
 def astar(trav: np.ndarray, start: Cell, goal: Cell, resolution: float) -> tuple[list[Cell], float] | None:
     """A* (heapq, octile heuristic) from ``start`` to ``goal``: ``(cells, length_m)`` or ``None``.
 
     Same move set and start snapping as ``distance_field``; ``goal`` must be traversable.
+
+    The search is that of a plain dict-and-tuple A* (heap keys ``(f, g, row, col)``, ``g``
+    in steps of ``res`` and ``res * sqrt(2)``, an improvement must beat the best ``g`` by
+    1e-12), with the same float expressions, so it returns the same path. It runs on
+    flat indices of the traversable bounding box padded by one untraversable cell (a
+    flat index orders like ``(row, col)``, so heap ties break alike; the heuristic only
+    uses differences), with each cell's allowed moves precomputed (``_move_masks``), the
+    best ``g`` in a list over the padded box, and an unreachable goal answered by the
+    4-connected labels of :func:`reachable` instead of exhausting the start's component.
     """
     src = snap_to_traversable(trav, start, resolution)
     h, w = trav.shape
     gr, gc = goal
     if src is None or not (0 <= gr < h and 0 <= gc < w) or not trav[gr, gc]:
         return None
+    box = _bbox(trav)
+    assert box is not None  # src is traversable
+    r0, r1, c0, c1 = box
+    sub = trav[r0:r1, c0:c1]
+    # reachable(trav, src, goal), on the box computed once (both cells are traversable)
+    labels, _ = ndimage.label(sub)
+    la = labels[src[0] - r0, src[1] - c0]
+    if not (la != 0 and la == labels[gr - r0, gc - c0]):
+        return None
+    allowed = _move_masks(sub).tobytes()
+    wp = sub.shape[1] + 2
     diag = math.sqrt(2.0) - 2.0
-
-    def heur(r: int, c: int) -> float:
-        dr, dc = abs(r - gr), abs(c - gc)
-        return resolution * (dr + dc + diag * min(dr, dc))
-
-    best: dict[Cell, float] = {src: 0.0}
-    parent: dict[Cell, Cell] = {}
-    heap: list[tuple[float, float, int, int]] = [(heur(*src), 0.0, src[0], src[1])]
-    closed: set[Cell] = set()
+    by_mask = _moves_by_mask(wp, resolution)
+    pgr, pgc = gr - r0 + 1, gc - c0 + 1
+    s = (src[0] - r0 + 1) * wp + src[1] - c0 + 1
+    target = pgr * wp + pgc
+    dr0, dc0 = abs(src[0] - gr), abs(src[1] - gc)
+    best = [math.inf] * len(allowed)  # the best g per padded cell (inf: not reached yet)
+    best[s] = 0.0
+    parent: dict[int, int] = {}
+    heap: list[tuple[float, float, int]] = [(resolution * (dr0 + dc0 + diag * min(dr0, dc0)), 0.0, s)]
+    closed = bytearray(len(allowed))
+    pop, push = heapq.heappop, heapq.heappush
     while heap:
-        _, g, r, c = heapq.heappop(heap)
-        if (r, c) in closed:
+        _, g, p = pop(heap)
+        if closed[p]:
             continue
-        if (r, c) == goal:
-            path = [goal]
-            while path[-1] != src:
-                path.append(parent[path[-1]])
-            path.reverse()
+        if p == target:
+            flat = [p]
+            while flat[-1] != s:
+                flat.append(parent[flat[-1]])
+            flat.reverse()
+            path = [(q // wp - 1 + r0, q % wp - 1 + c0) for q in flat]
             if path[0] != start:
                 path.insert(0, start)
             return path, g
-        closed.add((r, c))
-        for k, (dr, dc) in enumerate(MOVES):
-            nr, nc = r + dr, c + dc
-            if not (0 <= nr < h and 0 <= nc < w) or not trav[nr, nc]:
-                continue
-            if k >= 4 and not (trav[r + dr, c] and trav[r, c + dc]):
-                continue
-            ng = g + resolution * (1.0 if k < 4 else math.sqrt(2.0))
-            if ng < best.get((nr, nc), math.inf) - 1e-12:
-                best[(nr, nc)] = ng
-                parent[(nr, nc)] = (r, c)
-                heapq.heappush(heap, (ng + heur(nr, nc), ng, nr, nc))
-    return None
+        closed[p] = 1
+        r, c = divmod(p, wp)
+        er0, ec0 = r - pgr, c - pgc
+        for off, dr, dc, step in by_mask[allowed[p]]:
+            q = p + off
+            ng = g + step
+            if ng < best[q] - 1e-12:
+                best[q] = ng
+                parent[q] = p
+                er, ec = abs(er0 + dr), abs(ec0 + dc)
+                push(heap, (ng + resolution * (er + ec + diag * (er if er < ec else ec)), ng, q))
+    return None  # pragma: no cover - reachable() said the goal is in the start's component
 
 
 def xy_to_waypoints(xy: np.ndarray, spacing_m: float = 0.5) -> tuple[tuple[float, float], ...]:
@@ -399,13 +475,36 @@ def _segments_clear(trav: np.ndarray, a: np.ndarray, bs: np.ndarray) -> np.ndarr
     return np.asarray(ok.all(axis=1))
 
 
-def smooth_path(trav: np.ndarray, cells: np.ndarray, resolution: float, max_seg_m: float = 1.0) -> np.ndarray:
+def _window_clear(flat_trav: np.ndarray, width: int, a: np.ndarray, bs: np.ndarray) -> np.ndarray:
+    """``_segments_clear(trav, a, bs)`` for points known to lie inside the grid (its fast path).
+
+    The same samples (``a + d t``, rounded half to even), with the flat cell index formed
+    in place from the rounded floats (exact small integers) and converted once: the
+    per-call numpy overhead is most of the cost of a window of ~30 short segments.
+    """
+    d = bs - a[None, :]
+    t = _unit_steps(max(int(np.ceil(np.abs(d).max() * 4.0)) + 1, 2))
+    idx = np.rint(a[0] + d[:, 0, None] * t[None, :])
+    idx *= width
+    idx += np.rint(a[1] + d[:, 1, None] * t[None, :])
+    return np.asarray(flat_trav[idx.astype(np.int64)].all(axis=1))
+
+
+def smooth_path(
+    trav: np.ndarray, cells: np.ndarray, resolution: float, max_seg_m: float = 1.0, tree: dict[tuple[int, int], int] | None = None
+) -> np.ndarray:
     """Greedy string pulling of a grid path: indices into ``cells`` (K, 2) of the kept corners.
 
     From each kept point, the farthest later path point that is in straight line of
     sight over ``trav`` (see ``_segments_clear``) is kept next. The first point (the
     robot, possibly snapped) is always kept and so is the last. Segments are not capped
     here (see ``path_waypoints``). Deterministic; cost ~ O(K * window).
+
+    ``tree``: a memo shared by paths of one shortest-path tree on this ``trav`` (the
+    paths from one robot to its goals). In a tree the cells between two cells of a path
+    are fixed by those two, so a step is keyed by the flat indices of its window's first
+    and last cells, and paths that leave the robot the same way pull their common
+    beginning once.
     """
     k = cells.shape[0]
     if k <= 2:
@@ -414,18 +513,30 @@ def smooth_path(trav: np.ndarray, cells: np.ndarray, resolution: float, max_seg_
     keep = [0]
     i = 0
     window = max(4, int(math.ceil(4.0 * max_seg_m / resolution)))
+    h, w = trav.shape
+    inside = bool(cells.min() >= 0 and cells[:, 0].max() <= h - 1 and cells[:, 1].max() <= w - 1)
+    flat_trav = trav.reshape(-1)
+    flat = (cells[:, 0] * w + cells[:, 1]).tolist() if tree is not None else []
     while i < k - 1:
         hi = min(k - 1, i + window)
-        ok = _segments_clear(trav, pts[i], pts[i + 1 : hi + 1])
-        ok[0] = True  # adjacent path cells are always connected
-        j = i + 1 + int(np.flatnonzero(ok)[-1])
-        keep.append(j)
-        i = j
+        key = (flat[i], flat[hi]) if tree is not None else None
+        step = tree.get(key) if tree is not None and key is not None else None
+        if step is None:
+            if inside:
+                ok = _window_clear(flat_trav, w, pts[i], pts[i + 1 : hi + 1])
+            else:
+                ok = _segments_clear(trav, pts[i], pts[i + 1 : hi + 1])
+            ok[0] = True  # adjacent path cells are always connected
+            step = 1 + int(np.flatnonzero(ok)[-1])
+            if tree is not None and key is not None:
+                tree[key] = step
+        i += step
+        keep.append(i)
     return np.asarray(keep, dtype=np.int64)
 
 
 def path_waypoints(
-    occ: OccupancyMap, trav: np.ndarray, cells: np.ndarray, max_seg_m: float = 0.5
+    occ: OccupancyMap, trav: np.ndarray, cells: np.ndarray, max_seg_m: float = 0.5, tree: dict[tuple[int, int], int] | None = None
 ) -> tuple[tuple[float, float], ...]:
     """Map-frame waypoints for a grid path ``cells`` (K, 2 rows/cols), first cell excluded.
 
@@ -434,14 +545,15 @@ def path_waypoints(
     15-degree heading tolerance, every bend of a staircase costs turns); segments longer
     than ``max_seg_m`` get evenly spaced intermediate points, which keeps a robot that
     heads up to 15 degrees off the line close to it (lateral error <~ 0.13 m at 0.5 m
-    spacing, inside the clearance margin). The last point is the goal cell.
+    spacing, inside the clearance margin). The last point is the goal cell. ``tree``: see
+    ``smooth_path``.
     """
     cells = np.asarray(cells, dtype=np.int64).reshape(-1, 2)
     if cells.shape[0] == 0:
         return ()
     if cells.shape[0] == 1:
         return (occ.to_xy(int(cells[0, 0]), int(cells[0, 1])),)
-    keep = smooth_path(trav, cells, occ.resolution, max_seg_m)
+    keep = smooth_path(trav, cells, occ.resolution, max_seg_m, tree)
     out: list[tuple[float, float]] = []
     for a, b in zip(keep[:-1], keep[1:], strict=True):
         ra, ca = (float(v) for v in cells[a])
@@ -477,6 +589,7 @@ class PlanCache:
         self._trav: dict[tuple[int, float], np.ndarray] = {}
         self._graph: dict[tuple[int, float], Graph | None] = {}
         self._rows: dict[tuple[int, float, Cell], tuple[np.ndarray, np.ndarray]] = {}
+        self._dist: dict[tuple[int, float, Cell], np.ndarray] = {}
 
     def _key(self, occ: OccupancyMap, clearance_m: float) -> tuple[int, float]:
         gid = id(occ.grid)
@@ -528,3 +641,25 @@ class PlanCache:
             return np.full(trav.shape, np.inf), np.full(trav.shape, -1, dtype=np.int64)
         dd, pp = self.rows(occ, clearance_m, [src])
         return to_full(graph, dd[0], pp[0], src)
+
+    def distances(self, occ: OccupancyMap, clearance_m: float, start: Cell) -> np.ndarray:
+        """The ``dist`` grid of :meth:`distance_field` alone (read-only, memoized per source).
+
+        Why: the targets stage reads path costs only, and a predecessor grid of the whole
+        map per robot and grid was half of what it paid for them.
+        """
+        trav = self.traversable(occ, clearance_m)
+        src = snap_to_traversable(trav, start, occ.resolution)
+        graph = self.graph(occ, clearance_m) if src is not None else None
+        if src is None or graph is None:
+            return np.full(trav.shape, np.inf)
+        key = (*self._key(occ, clearance_m), src)
+        got = self._dist.get(key)
+        if got is None:
+            dd, _pp = self.rows(occ, clearance_m, [src])
+            full = np.full(graph.shape[0] * graph.shape[1], np.inf)
+            full[graph.full_idx] = dd[0]
+            got = full.reshape(graph.shape)
+            got.setflags(write=False)
+            self._dist[key] = got
+        return got

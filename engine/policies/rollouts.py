@@ -48,14 +48,20 @@ def rollout_poses(xy: np.ndarray, f: Frontier, cfg: ShortlistConfig) -> list[tup
     total = float(cum[-1])
     out = []
     ns = cfg.rollout_samples
-    for k in range(1, ns + 1):
-        s = max(0.0, total - cfg.rollout_len_m * (1.0 - k / ns))
-        i = min(int(np.searchsorted(cum, s - 1e-9)), xy.shape[0] - 1)
-        j = max(0, int(np.searchsorted(cum, s - 0.3 - 1e-9)))
+    # the arc positions of all samples, then both lookups in one searchsorted each (the
+    # same float expressions elementwise as one sample at a time, so the same indices)
+    s = [max(0.0, total - cfg.rollout_len_m * (1.0 - k / ns)) for k in range(1, ns + 1)]
+    keys = np.array([[v - 1e-9 for v in s], [v - 0.3 - 1e-9 for v in s]])
+    found = np.searchsorted(cum, keys.reshape(-1)).tolist()
+    last = xy.shape[0] - 1
+    pts = xy.tolist()
+    for k in range(ns):
+        i = min(found[k], last)
+        j = max(0, found[ns + k])
         j = min(j, i - 1) if i > 0 else 0
-        dx, dy = xy[i, 0] - xy[j, 0], xy[i, 1] - xy[j, 1]
+        dx, dy = pts[i][0] - pts[j][0], pts[i][1] - pts[j][1]
         yaw = math.atan2(dy, dx) if (dx or dy) else math.atan2(f.normal[1], f.normal[0])
-        out.append((float(xy[i, 0]), float(xy[i, 1]), yaw))
+        out.append((pts[i][0], pts[i][1], yaw))
     return out
 
 
@@ -66,22 +72,35 @@ def path_xy(occ: OccupancyMap, flat: np.ndarray) -> np.ndarray:
 
 
 def walk_paths(pred: np.ndarray, goals: np.ndarray, source: int) -> list[np.ndarray]:
-    """Node paths source -> goal for each goal node from a csgraph predecessor row."""
-    cur = goals.astype(np.int64).copy()
-    ok = (cur == source) | (pred[cur] >= 0)
-    trail = [cur.copy()]
-    active = ok & (cur != source)
-    while active.any():
-        cur = np.where(active, pred[np.where(active, cur, 0)], cur)
-        trail.append(cur.copy())
-        active = active & (cur != source)
-    steps = np.stack(trail, axis=1)
-    out = []
-    for g in range(goals.size):
-        if not ok[g]:
+    """Node paths source -> goal for each goal node from a csgraph predecessor row.
+
+    An unreachable goal (no predecessor, not the source) gets an empty path. Paths of one
+    tree share their beginnings, so each goal is walked up only until a node of a path
+    already built, whose prefix it takes over: the work is the size of the subtree the
+    goals span, not the sum of their path lengths (plain Python over a list: the walks
+    are a few thousand steps, where per-step numpy calls cost more than the steps).
+    """
+    parent = pred.tolist()
+    on_path: dict[int, tuple[list[int], int]] = {}  # node -> (a built path holding it, its index there)
+    out: list[np.ndarray] = []
+    for g in np.asarray(goals, dtype=np.int64).tolist():
+        if g != source and parent[g] < 0:
             out.append(np.zeros(0, dtype=np.int64))
             continue
-        row = steps[g]
-        end = int(np.flatnonzero(row == source)[0]) + 1
-        out.append(row[:end][::-1].copy())
+        up: list[int] = []
+        cur = g
+        while cur != source and cur not in on_path:
+            up.append(cur)
+            cur = parent[cur]
+        if cur == source:
+            path = [source]
+        else:
+            held, i = on_path[cur]
+            path = held[: i + 1]
+        up.reverse()
+        first_new = len(path)
+        path += up
+        for i in range(first_new, len(path)):
+            on_path[path[i]] = (path, i)
+        out.append(np.array(path, dtype=np.int64))
     return out

@@ -361,11 +361,13 @@ def build_context(state: MissionState, cfg: PolicyConfig, robots: Sequence[str],
     w = occ.shape[1]
 
     e_best: list[float] = []
+    # one string-pulling memo per robot: its candidates' paths are one shortest-path tree
+    trees: dict[str, dict[tuple[int, int], int]] = {}
 
     def finisher(i: int) -> Callable[[Candidate], tuple[tuple[tuple[float, float], ...], int, float, np.ndarray, np.ndarray]]:
         def finish(c: Candidate) -> tuple[tuple[tuple[float, float], ...], int, float, np.ndarray, np.ndarray]:
             robot = pending[i][0]
-            wps = path_waypoints(occ, trav, flat_to_cells(c.path, w))
+            wps = path_waypoints(occ, trav, flat_to_cells(c.path, w), tree=trees.setdefault(robot.id, {}))
             A = action_count([(robot.pose.x, robot.pose.y), *wps], robot.pose.yaw)
             P = sc.w_u * c.G / sc.scale_gain_cells + e_best[i] - sc.w_a * A / sc.scale_actions - sc.w_h * c.R / sc.scale_reuse
             return wps, A, P, vs.cells(unions[i]), vs.cells(vs.member[rows_arr[i, 0]])

@@ -43,15 +43,31 @@ class VisGrid:
 
 
 def vis_grid(occ: OccupancyMap, factor: int) -> VisGrid:
-    """Coarse grid: a cell blocks if any of its map cells is occupied; weight = unknown count."""
+    """Coarse grid: a cell blocks if any of its map cells is occupied; weight = unknown count.
+
+    The grid is padded up to a multiple of ``factor`` (padding neither blocks nor counts).
+    Outside the known bounding box every map cell is unknown, so a coarse cell there
+    blocks nothing and weighs its number of map cells; only the coarse cells that meet
+    the box are reduced from the map (on a 48 m map a few metres of it are known early
+    on, and reducing the whole grid was most of the cost).
+    """
     h, w = occ.shape
-    hp, wp = -(-h // factor) * factor, -(-w // factor) * factor
-    occd = np.zeros((hp, wp), dtype=bool)
-    unk = np.zeros((hp, wp), dtype=np.int32)
-    occd[:h, :w] = occ.grid == OCCUPIED
-    unk[:h, :w] = occ.grid == UNKNOWN
-    blocked = np.asarray(occd.reshape(hp // factor, factor, wp // factor, factor).any(axis=(1, 3)))
-    weight = unk.reshape(hp // factor, factor, wp // factor, factor).sum(axis=(1, 3))
+    hc, wc = -(-h // factor), -(-w // factor)
+    rows_in = np.minimum(factor, h - factor * np.arange(hc))
+    cols_in = np.minimum(factor, w - factor * np.arange(wc))
+    blocked = np.zeros((hc, wc), dtype=bool)
+    weight = rows_in[:, None].astype(np.int64) * cols_in[None, :].astype(np.int64)
+    r0, r1, c0, c1 = occ.known_bounds(margin=0)
+    ra, rb = r0 // factor, -(-r1 // factor)
+    ca, cb = c0 // factor, -(-c1 // factor)
+    sub = occ.grid[ra * factor : rb * factor, ca * factor : cb * factor]
+    hs, ws = (rb - ra) * factor, (cb - ca) * factor
+    occd = np.zeros((hs, ws), dtype=bool)
+    unk = np.zeros((hs, ws), dtype=np.int32)
+    occd[: sub.shape[0], : sub.shape[1]] = sub == OCCUPIED
+    unk[: sub.shape[0], : sub.shape[1]] = sub == UNKNOWN
+    blocked[ra:rb, ca:cb] = occd.reshape(rb - ra, factor, cb - ca, factor).any(axis=(1, 3))
+    weight[ra:rb, ca:cb] = unk.reshape(rb - ra, factor, cb - ca, factor).sum(axis=(1, 3))
     return VisGrid(factor, occ.origin_x, occ.origin_y, occ.resolution * factor, blocked, weight)
 
 
