@@ -49,7 +49,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy import ndimage
-from scipy.optimize import linear_sum_assignment
 
 from engine.events.base import Pose
 from engine.events.types import CommandIssued, TargetAssigned, TaskClosed, Waypoint
@@ -345,6 +344,10 @@ def hungarian(cost: np.ndarray) -> list[tuple[int, int]]:
     """Min-cost assignment over finite (reachable) pairs of a (robots x tasks) matrix."""
     if cost.size == 0:
         return []
+    # imported here: scipy.optimize takes a third of a second to import, and a run or a
+    # what-if fork need it only once a target is verified (not before its first decisions)
+    from scipy.optimize import linear_sum_assignment
+
     finite = np.where(np.isfinite(cost), cost, UNREACHABLE)
     rows, cols = linear_sum_assignment(finite)
     return [(int(i), int(j)) for i, j in zip(rows, cols, strict=True) if np.isfinite(cost[i, j])]
