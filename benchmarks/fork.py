@@ -75,7 +75,6 @@ def fork_once(log: Path, tick: int, out: Path, env: dict[str, str]) -> dict[str,
     info = json.loads(p.stdout.strip().splitlines()[-1])
     timing = dict(info["timing"])
     timing["first_decision_process_s"] = timing["first_decision_unix"] - launched
-    timing["same_digest_as_parent_prefix"] = info["first_difference"] is None or info["first_difference"]["tick_a"] >= tick
     return timing
 
 

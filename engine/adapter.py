@@ -54,6 +54,18 @@ class Snapshottable(Protocol):
     def restore(self, mission: Mission, snap: dict[str, Any]) -> None: ...
 
 
+def snapshot_of(adapter: object) -> dict[str, Any] | None:
+    """The adapter's ``snapshot()``, or None where it has none (a robot, or a wrapper around one)."""
+    take = getattr(adapter, "snapshot", None)
+    if take is None:
+        return None
+    try:
+        snap: dict[str, Any] = take()
+        return snap
+    except (NotImplementedError, RuntimeError):  # cannot, or not started: a fork re-simulates instead
+        return None
+
+
 @runtime_checkable
 class Recording(Protocol):
     """Adapters that serve a recording (a ROS bag) know its last tick: the mission ends

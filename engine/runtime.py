@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from engine.adapter import Adapter, Recording, Scorer
+from engine.adapter import Adapter, Recording, Scorer, snapshot_of
 from engine.events.base import Event
 from engine.events.log import LogWriter
 from engine.events.rawlog import RawLog
@@ -427,13 +427,7 @@ def run_loop(
 def _snapshot(rec: Recorder, store: SnapshotStore, adapter: Adapter | None, tick: int) -> None:
     """The state after the events so far (at the top of a tick: a fork's start point)."""
     assert rec.writer is not None
-    adapter_snap: dict[str, Any] | None = None
-    take = getattr(adapter, "snapshot", None) if adapter is not None else None
-    if take is not None:
-        try:
-            adapter_snap = take()
-        except (NotImplementedError, RuntimeError) as e:  # a wrapped adapter that cannot: the fork re-simulates
-            log.debug("no adapter snapshot at tick %d: %s", tick, e)
+    adapter_snap = snapshot_of(adapter) if adapter is not None else None
     store.save(rec.writer.raw_key(), Snapshot(rec.count, tick, rec.state, tuple(rec.event_digests), rec.source_counters(),
                                               adapter_snap))
 

@@ -38,7 +38,7 @@ from typing import Any
 
 import numpy as np
 
-from engine.adapter import Adapter
+from engine.adapter import Adapter, snapshot_of
 from engine.events.base import Event
 from engine.events.log import digest_of
 from engine.events.rawlog import RawLog
@@ -120,11 +120,7 @@ class _Resim:
 
     def snapshot_at(self, tick: int) -> Mapping[str, Any] | None:
         self.advance_to(tick)
-        take = getattr(self.adapter, "snapshot", None)
-        try:
-            return take() if take is not None else None
-        except (NotImplementedError, RuntimeError):
-            return None
+        return snapshot_of(self.adapter)
 
 
 def whatif(
@@ -198,7 +194,7 @@ def whatif(
         rec.record(new_start)
         t = clock()
         resim, first = _bring_adapter(raw, adapter, mission, snap, n)
-        resumed = resume(raw, n, store, snapshot=snap, adapter_at=resim.snapshot_at if snap is None else None)
+        resumed = resume(raw, n, store, snapshot=snap, adapter_at=resim.snapshot_at)  # new snapshots get the adapter's record too
         resim.advance_to(from_tick)
         timing.parts["fold_and_resimulate_s"] = clock() - t
         timing.snapshot_tick = snap.tick if snap is not None else None
