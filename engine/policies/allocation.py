@@ -34,10 +34,10 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import ndimage
 
 from engine.policies.config import JointConfig, PolicyConfig
 from engine.policies.planning import build_graph, fields_from
+from engine.policies.raster import label
 from engine.policies.shortlists import Candidate, FrontierContext
 
 #: coarsening of the traversability grid for d_geo
@@ -373,7 +373,7 @@ def _dgeo(ctx: FrontierContext, cands: list[Candidate], cap: float, eu: np.ndarr
     graph = build_graph(coarse, ctx.occ.resolution * k)
     if graph is None:
         return out
-    comp, _ = ndimage.label(coarse, structure=np.ones((3, 3), dtype=bool))
+    comp, _ = label(coarse, 8)
     cells = [(c.frontier.cell[0] // k, c.frontier.cell[1] // k) for c in cands]
     uniq = sorted(set(cells))
     dist, _ = fields_from(graph, uniq, limit=cap)

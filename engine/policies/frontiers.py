@@ -30,11 +30,11 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import ndimage
 
 from engine.policies.config import ShortlistConfig
 from engine.policies.field import instance_xy
 from engine.policies.planning import Cell, snap_to_traversable, wrap_angle
+from engine.policies.raster import dilate8, label
 from engine.reducers.state import FREE, OCCUPIED, UNKNOWN, MissionState, OccupancyMap
 
 #: window (m) around a frontier whose unknown cells define its outward normal
@@ -63,7 +63,7 @@ class Frontier:
 def frontier_mask(grid: np.ndarray, unknown: np.ndarray | None = None) -> np.ndarray:
     """Known free cells 8-adjacent to an unknown cell (``unknown`` overrides ``grid == UNKNOWN``)."""
     unknown = grid == UNKNOWN if unknown is None else unknown
-    near = ndimage.binary_dilation(unknown, structure=np.ones((3, 3), dtype=bool))
+    near = dilate8(unknown)
     return (grid == FREE) & near
 
 
@@ -93,7 +93,7 @@ def open_unknown(grid: np.ndarray, resolution: float, pocket_max_m2: float) -> n
     unknown = grid == UNKNOWN
     if pocket_max_m2 <= 0.0 or not unknown.any():
         return unknown
-    lab, n = ndimage.label(unknown)
+    lab, n = label(unknown, 4)
     if n == 0:
         return unknown
     sizes = np.bincount(lab.reshape(-1), minlength=n + 1).astype(np.float64) * resolution**2
@@ -115,7 +115,7 @@ def extract_frontiers(
     r0, r1, c0, c1 = occ.known_bounds(margin=2)
     grid = occ.grid[r0:r1, c0:c1]
     unknown = open_unknown(grid, occ.resolution, cfg.pocket_max_m2)
-    labels, n = ndimage.label(frontier_mask(grid, unknown), structure=np.ones((3, 3), dtype=bool))
+    labels, n = label(frontier_mask(grid, unknown), 8)
     if n == 0:
         return ()
     rr, cc = np.nonzero(labels)

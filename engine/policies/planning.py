@@ -25,10 +25,10 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import ndimage
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
+from engine.policies.raster import distance_to_zero, label
 from engine.reducers.state import FREE, OCCUPIED, OccupancyMap
 
 Cell = tuple[int, int]
@@ -53,7 +53,7 @@ def traversable(occ: OccupancyMap, clearance_m: float) -> np.ndarray:
     if not occupied.any():
         out[r0:r1, c0:c1] = free
         return out
-    dist = ndimage.distance_transform_edt(~occupied) * occ.resolution
+    dist = distance_to_zero(~occupied) * occ.resolution
     out[r0:r1, c0:c1] = free & (dist > clearance_m)
     return out
 
@@ -262,7 +262,7 @@ def reachable(trav: np.ndarray, a: Cell, b: Cell) -> bool:
     Why 4-connected components suffice: a diagonal move is allowed only when both
     orthogonal neighbours are traversable, so every diagonal step has an orthogonal
     detour and the 8-move graph of ``astar``/``distance_field`` connects exactly the
-    4-connected components of ``trav``. Labelling them (scipy, on the traversable
+    4-connected components of ``trav``. Labelling them (``raster.label``, on the traversable
     bounding box) is far cheaper than a search that has to exhaust a component to learn
     that the goal lies outside it.
     """
@@ -272,7 +272,7 @@ def reachable(trav: np.ndarray, a: Cell, b: Cell) -> bool:
     r0, r1, c0, c1 = box
     if not (r0 <= a[0] < r1 and c0 <= a[1] < c1 and r0 <= b[0] < r1 and c0 <= b[1] < c1):
         return False
-    labels, _ = ndimage.label(trav[r0:r1, c0:c1])
+    labels, _ = label(trav[r0:r1, c0:c1], 4)
     la = labels[a[0] - r0, a[1] - c0]
     return bool(la != 0 and la == labels[b[0] - r0, b[1] - c0])
 
@@ -334,7 +334,7 @@ def astar(trav: np.ndarray, start: Cell, goal: Cell, resolution: float) -> tuple
     r0, r1, c0, c1 = box
     sub = trav[r0:r1, c0:c1]
     # reachable(trav, src, goal), on the box computed once (both cells are traversable)
-    labels, _ = ndimage.label(sub)
+    labels, _ = label(sub, 4)
     la = labels[src[0] - r0, src[1] - c0]
     if not (la != 0 and la == labels[gr - r0, gc - c0]):
         return None

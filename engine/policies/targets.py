@@ -48,13 +48,13 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import ndimage
 
 from engine.events.base import Pose
 from engine.events.types import CommandIssued, TargetAssigned, TaskClosed, Waypoint
 from engine.policies.base import observed_box
 from engine.policies.config import PolicyConfig, TargetConfig
 from engine.policies.planning import PlanCache, traversable
+from engine.policies.raster import distance_to_zero
 from engine.reducers.association import surface_bounds
 from engine.reducers.state import (
     OCCUPIED,
@@ -160,7 +160,7 @@ def approach_set(state: MissionState, target_id: int, trav: np.ndarray, cfg: Tar
     c0, c1 = max(0, int(fc.min()) - pad), min(occ.shape[1], int(fc.max()) + pad + 1)
     foot = np.zeros((r1 - r0, c1 - c0), dtype=bool)
     foot[fr - r0, fc - c0] = True
-    dist = ndimage.distance_transform_edt(~foot) * occ.resolution
+    dist = distance_to_zero(~foot) * occ.resolution
     free = trav[r0:r1, c0:c1] & ~foot
     band = free & (dist >= cfg.approach_min_m) & (dist <= cfg.approach_max_m)
     own_dist = dist
@@ -171,12 +171,12 @@ def approach_set(state: MissionState, target_id: int, trav: np.ndarray, cfg: Tar
         tr, tc = footprint_cells(occ, insts[:1], floor_z)
         own[tr - r0, tc - c0] = True
         reach = SUCCESS_M - cfg.arrive_m - 2.0 * occ.resolution - cfg.success_margin_m
-        own_dist = ndimage.distance_transform_edt(~own) * occ.resolution
+        own_dist = distance_to_zero(~own) * occ.resolution
         # the band without its lower bound where the footprint is an obstacle on the map
         # (trav keeps the robot clear of it); approach_min_m still holds from footprint
         # cells the map has as free (a robot could drive into them)
         open_foot = foot & (occ.grid[r0:r1, c0:c1] != OCCUPIED)
-        open_dist = ndimage.distance_transform_edt(~open_foot) * occ.resolution if open_foot.any() else np.full(foot.shape, np.inf)
+        open_dist = distance_to_zero(~open_foot) * occ.resolution if open_foot.any() else np.full(foot.shape, np.inf)
         near = free & (dist <= cfg.approach_max_m) & (open_dist >= cfg.approach_min_m)
         pick = band & (own_dist <= reach)
         if not pick.any():
