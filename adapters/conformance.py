@@ -36,13 +36,13 @@ from engine.adapter import Adapter
 from engine.events.base import Event, Pose
 from engine.events.codec import content_digest
 from engine.events.types import (
-    EVENT_ADAPTER,
     ActionExecuted,
     CommandIssued,
     Detection,
     FrameObserved,
     PanoramaCaptured,
     Waypoint,
+    validate_event,
 )
 from engine.mission import Mission
 from engine.vocabulary import CATEGORIES
@@ -233,7 +233,7 @@ def _check_batches(name: str, mission: Mission, batches: Sequence[Sequence[Event
                         _check_motion(f"{where} {ev.robot}", ev, before, ev.pose_gt, 1e-6)
                     last[ev.robot] = ev.pose_gt
             try:
-                back = EVENT_ADAPTER.validate_json(ev.model_dump_json())
+                back = validate_event(json.loads(ev.model_dump_json()))
             except ValidationError as e:
                 raise _fail(f"{where}: not a valid event after a JSON round trip: {str(e).splitlines()[:3]}") from e
             if (

@@ -87,6 +87,9 @@ def main(ctx: click.Context, debug: bool, verbose: int) -> None:
     Exit codes: 0 success; 1 a check failed (a divergence, a failed mission under
     --strict); 2 bad input, with one line on stderr (--debug for a traceback).
     """
+    from corelnav.deferred_imports import defer
+
+    defer()  # before any command imports numpy: its unused submodules load only when used
     ctx.ensure_object(dict)
     ctx.obj["debug"] = debug
     configure_logging(verbose)

@@ -21,7 +21,7 @@ import numpy as np
 from pydantic import BaseModel, ValidationError
 
 from engine.events.base import CameraIntrinsics, Pose
-from engine.events.types import EVENT_ADAPTER, Assignment, Clause, TaskSpec, Waypoint
+from engine.events.types import Assignment, Clause, TaskSpec, Waypoint, validate_event
 from engine.reducers.rules import FoldRules
 from engine.reducers.state import (
     Answer,
@@ -186,7 +186,7 @@ def decode(tree: Any, arrays: dict[str, np.ndarray]) -> MissionState:
                 raise StateCodecError(f"{model.__name__}: {e.errors()[0]['msg']}") from None
         if "$e" in v:
             try:
-                return EVENT_ADAPTER.validate_python(v["$e"])
+                return validate_event(v["$e"])
             except ValidationError as e:
                 raise StateCodecError(f"event: {e.errors()[0]['msg']}") from None
         for tag, build in (("$t", tuple), ("$fs", frozenset), ("$l", list)):

@@ -28,15 +28,12 @@ Sleeping and the clock are injectable for tests.
 
 from __future__ import annotations
 
-import http.client
 import json
 import os
 import re
 import socket
 import time
-import urllib.error
 import urllib.parse
-import urllib.request
 from collections import deque
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
@@ -176,6 +173,9 @@ class ChatClient:
 
     def _post(self, body: dict[str, Any]) -> tuple[int, bytes, dict[str, str]]:
         """One HTTP POST; raises ``OSError``/``http.client.HTTPException`` on transport errors."""
+        import urllib.error  # here: HTTP (and ssl with it) is only imported when a model is asked
+        import urllib.request
+
         url = self.spec.base_url.rstrip("/") + "/chat/completions"
         headers = {"Content-Type": "application/json", "Accept": "application/json"}
         key = self._key()
@@ -196,6 +196,9 @@ class ChatClient:
             body["metadata"] = metadata
         if json_mode:
             body["response_format"] = {"type": "json_object"}
+        import http.client
+        import urllib.error
+
         last = "no attempt made"
         dropped_format = False
         attempt = 0

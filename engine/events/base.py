@@ -18,9 +18,14 @@ from engine.events.codec import content_digest
 
 
 class Frozen(BaseModel):
-    """Immutable value object with strict fields."""
+    """Immutable value object with strict fields.
 
-    model_config = ConfigDict(frozen=True, extra="forbid", arbitrary_types_allowed=True)
+    ``defer_build``: a model's validator is built when the model is first used, not when
+    its module is imported; a command meets only some of the event types, and building
+    all of them cost every command a tenth of a second at start (issue 12).
+    """
+
+    model_config = ConfigDict(frozen=True, extra="forbid", arbitrary_types_allowed=True, defer_build=True)
 
 
 class Pose(Frozen):

@@ -37,7 +37,7 @@ from pydantic import ValidationError
 
 from engine.events.base import Event
 from engine.events.rawlog import RawMessage, raw_digest_update
-from engine.events.types import EVENT_ADAPTER, EVENT_BY_NAME
+from engine.events.types import EVENT_BY_NAME, validate_event
 from engine.events.upcast import SchemaVersionError, upcast
 from engine.outputs import AtomicOutput
 
@@ -216,8 +216,7 @@ def decode_event(data: bytes) -> Event:
     if not isinstance(obj, dict):
         raise ValueError("event message is not a JSON object")
     obj = upcast(obj)
-    ev: Event = EVENT_ADAPTER.validate_python(obj)
-    return ev
+    return validate_event(obj)
 
 
 def _check_header(path: Path) -> int:

@@ -16,6 +16,7 @@ Paper symbols: a task is ``tau = (c_tar, L_tau)`` with clauses
 
 from __future__ import annotations
 
+import functools
 from typing import Annotated, Any, Literal
 
 from pydantic import Field, TypeAdapter
@@ -492,4 +493,24 @@ AnyEvent = Annotated[
     Field(discriminator="type"),
 ]
 
-EVENT_ADAPTER: TypeAdapter[Any] = TypeAdapter(AnyEvent)
+
+
+@functools.cache
+def event_adapter() -> TypeAdapter[Any]:
+    """The discriminated union of every event type, built when first asked for: building
+    it builds every event's schema, which at import cost every command a tenth of a
+    second (issue 12). Decoding goes through :func:`validate_event` instead."""
+    return TypeAdapter(AnyEvent)
+
+
+def validate_event(obj: dict[str, Any]) -> Event:
+    """``obj`` validated as the event type its ``type`` names: what :func:`event_adapter`
+    gives (a discriminated union dispatches on exactly that field), building only the
+    schemas of the types a command meets (the models build on first use,
+    ``Frozen.model_config``). A ``type`` no event has goes to the union, for its error."""
+    tag = obj.get("type")
+    cls = EVENT_BY_NAME.get(tag) if isinstance(tag, str) else None
+    if cls is None:
+        ev: Event = event_adapter().validate_python(obj)
+        return ev
+    return cls.model_validate(obj)

@@ -305,11 +305,41 @@ def test_every_event_type_is_in_the_union_a_log_is_read_with() -> None:
     would read as corrupt from its first such event)."""
     import typing
 
-    from engine.events.types import EVENT_ADAPTER, EVENT_TYPES, AnyEvent
+    from engine.events.types import EVENT_BY_NAME, EVENT_TYPES, AnyEvent, event_adapter
 
     union = typing.get_args(typing.get_args(AnyEvent)[0])
     assert set(union) == set(EVENT_TYPES)
-    assert "GoalStatusReported" in EVENT_ADAPTER.json_schema()["discriminator"]["mapping"]
+    assert "GoalStatusReported" in event_adapter().json_schema()["discriminator"]["mapping"]
+    # validate_event dispatches on ``type`` by class name: each type's tag is its name
+    assert {cls.model_fields["type"].default: cls for cls in EVENT_TYPES} == EVENT_BY_NAME
+
+
+def test_validate_event_gives_what_the_union_gives() -> None:
+    """Decoding by the ``type`` field's class is the union's discriminated decoding: same
+    events from a golden log's messages, and an unknown or missing type is refused."""
+    import json
+
+    import pydantic
+
+    from engine.events.log import read_log
+    from engine.events.types import event_adapter, validate_event
+
+    events, _ = read_log(Path(__file__).parent.parent / "golden" / "relational-4-no-crossnode.mcap")
+    seen = set()
+    for e in events:
+        if type(e) in seen and not e.DECISION:
+            continue
+        seen.add(type(e))
+        obj = json.loads(e.model_dump_json())
+        a, b = validate_event(obj), event_adapter().validate_python(obj)
+        assert type(a) is type(b) is type(e)
+        assert a.content_digest() == b.content_digest() == e.content_digest()
+    assert len(seen) >= 10
+    for bad in ({"type": "NoSuchEvent", "tick": 0}, {"tick": 0}, {"type": 3}):
+        with pytest.raises(pydantic.ValidationError):
+            validate_event(bad)
+    with pytest.raises(pydantic.ValidationError):  # a known type with a bad field
+        validate_event({**json.loads(events[0].model_dump_json()), "seed": "x"})
 
 
 def test_v2_cameras_upcast_to_the_ros_pixel_convention_keeping_every_ray() -> None:
@@ -326,3 +356,22 @@ def test_v2_cameras_upcast_to_the_ros_pixel_convention_keeping_every_ray() -> No
     assert (u + 0.5 - cam["cx"]) / cam["fx"] == (u - got["camera"]["cx"]) / cam["fx"]
     pan = upcast({"type": "PanoramaCaptured", "v": 2, "robot": "r0", "pose": {"x": 0.0, "y": 0.0}, "camera": cam, "views": []})
     assert pan["camera"]["cx"] == 79.5
+
+
+def test_event_models_are_built_when_first_used_not_at_import() -> None:
+    """Importing the event types builds no validator (start-up, issue 12); using one builds it."""
+    import subprocess
+    import sys
+
+    code = (
+        "from engine.events.types import EVENT_TYPES, ActionExecuted\n"
+        "print(sum(c.__pydantic_complete__ for c in EVENT_TYPES))\n"
+        "ActionExecuted.model_validate({'type': 'ActionExecuted', 'robot': 'r0', 'action': 'forward'})\n"
+        "print(sorted(c.__name__ for c in EVENT_TYPES if c.__pydantic_complete__))\n"
+    )
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
+                       cwd=Path(__file__).resolve().parents[2])
+    assert p.returncode == 0, p.stderr[-1500:]
+    built_at_import, built_after = p.stdout.split("\n")[:2]
+    assert built_at_import == "0"
+    assert built_after == "['ActionExecuted']"
