@@ -18,7 +18,6 @@ several threads.)
 
 from __future__ import annotations
 
-import importlib.abc
 import importlib.machinery
 import importlib.util
 import sys
@@ -29,8 +28,9 @@ from types import ModuleType
 DEFERRED = frozenset({"numpy.f2py", "numpy.testing", "numpy.ma", "numpy.polynomial"})
 
 
-class _LazyFinder(importlib.abc.MetaPathFinder):
-    """Finds the modules of :data:`DEFERRED` as the path finder does, with a lazy loader."""
+class _LazyFinder:
+    """Finds the modules of :data:`DEFERRED` as the path finder does, with a lazy loader
+    (a meta path finder by protocol: ``importlib.abc`` costs more to import than it saves)."""
 
     def find_spec(
         self, fullname: str, path: Sequence[str] | None, target: ModuleType | None = None

@@ -53,28 +53,53 @@ class Solution:
     q: float
 
 
-def _bitsets(sets: list[np.ndarray], weight: np.ndarray) -> np.ndarray:
-    """Rows of packed uint64 bits, one bit per map cell: coarse cell ``u`` owns ``weight[u]`` bits.
+#: ``(weight, first word, end word)`` of each weight class of a ``_bitsets`` row
+WordClasses = tuple[tuple[int, int, int], ...]
 
-    Each coarse cell's bits are all set or all clear, so the rows are a membership
-    matrix over the coarse cells with every column repeated ``weight[u]`` times (one
-    ``np.repeat``; cells in no set own no bits: they are outside the universe).
+
+def _bitsets(sets: list[np.ndarray], weight: np.ndarray) -> tuple[np.ndarray, WordClasses]:
+    """Rows of packed uint64 bits, one bit per coarse cell of the sets' union, and its word classes.
+
+    A coarse cell ``u`` weighs ``weight[u]`` map cells. The cells are grouped by weight,
+    each group starting on a word boundary, so every word holds cells of one weight and
+    the weighted size of a row (or of an OR of rows) is ``sum over classes of weight x
+    popcount`` (``_popcount``): exact integers, the same count as one bit per map cell,
+    with a fraction of the words to OR (a fully unknown cell weighs 4 map cells at
+    ``vis_factor`` 2). Cells in no set own no bits: they are outside the universe.
     """
-    universe = np.unique(np.concatenate(sets)) if sets else np.zeros(0, dtype=np.int64)
+    cells = np.concatenate(sets) if sets else np.zeros(0, dtype=np.int64)
+    # the sorted union as np.unique gives it, by marking cells of the (small) coarse grid:
+    # numpy's hash-based unique was most of this function's cost
+    mark = np.zeros(weight.size, dtype=bool)
+    mark[cells] = True
+    universe = np.flatnonzero(mark)
     w = weight.reshape(-1)[universe].astype(np.int64)
-    n_bits = int(w.sum())
-    n_words = max(1, (n_bits + 63) // 64)
-    member = np.zeros((len(sets), universe.size), dtype=bool)
+    col = np.zeros(universe.size, dtype=np.int64)
+    classes: list[tuple[int, int, int]] = []
+    word = 0
+    for v in np.unique(w).tolist():
+        at = np.flatnonzero(w == v)
+        col[at] = word * 64 + np.arange(at.size)
+        n = (at.size + 63) // 64
+        if v > 0:
+            classes.append((int(v), word, word + n))
+        word += n
+    out = np.zeros((len(sets), max(1, word) * 64), dtype=bool)
     if sets:
         rows = np.repeat(np.arange(len(sets)), [s.size for s in sets])
-        member[rows, np.searchsorted(universe, np.concatenate(sets))] = True
-    out = np.zeros((len(sets), n_words * 64), dtype=bool)
-    out[:, :n_bits] = np.repeat(member, w, axis=1)
-    return np.packbits(out, axis=1, bitorder="little").view(np.uint64)
+        slot = np.zeros(weight.size, dtype=np.int64)
+        slot[universe] = col
+        out[rows, slot[cells]] = True
+    return np.packbits(out, axis=1, bitorder="little").view(np.uint64), tuple(classes)
 
 
-def _popcount(words: np.ndarray) -> np.ndarray:
-    return np.bitwise_count(words).sum(axis=-1).astype(np.float64)
+def _popcount(words: np.ndarray, classes: WordClasses) -> np.ndarray:
+    """Weighted number of set bits per row of ``words`` (see ``_bitsets``), as float64."""
+    counts = np.bitwise_count(words)
+    total = np.zeros(words.shape[:-1], dtype=np.int64)
+    for v, a, b in classes:
+        total += v * counts[..., a:b].sum(axis=-1, dtype=np.int64)
+    return total.astype(np.float64)
 
 
 class JointProblem:
@@ -99,8 +124,8 @@ class JointProblem:
         self.B = np.array([c.B for c in self.cands])
         self.R = np.array([c.R for c in self.cands])
         self.A = np.array([float(c.A) for c in self.cands])
-        self.ubits = _bitsets([c.unk for c in self.cands], ctx.vis.weight)
-        self.ebits = _bitsets([c.end for c in self.cands], ctx.vis.weight)
+        self.ubits, self.uclasses = _bitsets([c.unk for c in self.cands], ctx.vis.weight)
+        self.ebits, self.eclasses = _bitsets([c.end for c in self.cands], ctx.vis.weight)
         xy = np.array([c.frontier.xy for c in self.cands]).reshape(n, 2)
         fid = np.array([c.frontier.id for c in self.cands])
         eu = np.hypot(xy[:, None, 0] - xy[None, :, 0], xy[:, None, 1] - xy[None, :, 1])
@@ -132,8 +157,8 @@ class JointProblem:
         picks = np.asarray(picks, dtype=np.int64).reshape(picks.shape[0], -1)
         m = picks.shape[1]
         ub, eb = unions if unions is not None else self.union_bits(picks)
-        g_u = _popcount(ub)
-        g_e = _popcount(eb)
+        g_u = _popcount(ub, self.uclasses)
+        g_e = _popcount(eb, self.eclasses)
         g = g_u + self.eta * g_e
         pairs = list(itertools.combinations(range(m), 2))
         denom = max(1, len(pairs))
@@ -163,7 +188,10 @@ class JointProblem:
         pairs = list(itertools.combinations(range(p.shape[1]), 2))
         denom = max(1, len(pairs))
         return {
-            "G_union": float(_popcount(np.bitwise_or.reduce(self.ubits[p], axis=1))[0] + self.eta * _popcount(np.bitwise_or.reduce(self.ebits[p], axis=1))[0]),
+            "G_union": float(
+                _popcount(np.bitwise_or.reduce(self.ubits[p], axis=1), self.uclasses)[0]
+                + self.eta * _popcount(np.bitwise_or.reduce(self.ebits[p], axis=1), self.eclasses)[0]
+            ),
             "O": float(self.O[p].mean()),
             "B": float(self.B[p].mean()),
             "d_geo": float(sum(self.dgeo[p[0, a], p[0, b]] for a, b in pairs) / denom),
@@ -280,19 +308,54 @@ class JointProblem:
 
         Subset sizes above ``max_team`` are skipped: no subset that large has a valid
         tuple, so every search there would return ``None`` (a beam only returns valid
-        tuples), and the result is that of trying them all.
+        tuples), and the result is that of trying them all. The subsets of one size that
+        ``solve`` would search exhaustively are searched together (``_exhaustive_many``:
+        the same solution per subset); the first best in subset order wins, as before.
         """
         robots = [r for r in robots if self.options.get(r)]
         for m in range(min(len(robots), self.max_team(robots)), 0, -1):
+            subsets = list(itertools.combinations(robots, m))
+            exact = self._exhaustive_many([s for s in subsets if self.tuples_count(s) <= self.cfg.exact_max_tuples])
             best: Solution | None = None
-            for subset in itertools.combinations(robots, m):
-                sol = self.solve(subset)
+            for subset in subsets:
+                sol = exact[subset] if subset in exact else self.beam(subset, self.cfg.beam_width)
                 if sol is not None and (best is None or sol.q > best.q + 1e-12):
                     best = sol
             if best is not None:
                 return best
         return None
 
+    def _exhaustive_many(self, subsets: Sequence[tuple[str, ...]]) -> dict[tuple[str, ...], Solution | None]:
+        """``exhaustive(s)`` for each of ``subsets`` (robots with options, all of one size).
+
+        Why together: with more robots than goals (eight robots, five frontiers) the
+        largest feasible subsets number in the dozens, each with a few hundred tuples, and
+        scoring them one subset at a time was mostly numpy's per-call overhead. Every
+        term of ``score`` is computed row by row (elementwise, or a reduction along the
+        row, which numpy does alike whatever the number of rows), so a tuple's ``Q`` in
+        the joint batch is the one ``exhaustive`` computes, and each subset's first
+        maximum is taken within its own rows.
+        """
+        out: dict[tuple[str, ...], Solution | None] = {}
+        parts: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+        spans: list[tuple[tuple[str, ...], int, int]] = []
+        start = 0
+        for subset in subsets:
+            got = self._partial(subset, keep=False)
+            if got is None:
+                out[subset] = None
+                continue
+            parts.append(got)
+            spans.append((subset, start, start + got[0].shape[0]))
+            start += got[0].shape[0]
+        if not parts:
+            return out
+        picks = np.concatenate([p[0] for p in parts])
+        q = self.score(picks, (np.concatenate([p[1] for p in parts]), np.concatenate([p[2] for p in parts])))
+        for subset, a, b in spans:
+            i = a + int(np.argmax(q[a:b]))  # first maximum = lexicographically smallest picks
+            out[subset] = Solution(subset, tuple(int(x) for x in picks[i]), float(q[i]))
+        return out
 
     def max_team(self, robots: Sequence[str]) -> int:
         """The most of ``robots`` that some valid tuple can serve at once (0 without options).
@@ -402,15 +465,22 @@ def _conflicts(ctx: FrontierContext, cands: list[Candidate], cell_m: float) -> n
     n = len(cands)
     out = np.zeros((n, n))
     k = max(1, int(round(cell_m / ctx.occ.resolution)))
-    w = ctx.occ.shape[1]
+    h, w = ctx.occ.shape
     wb = -(-w // k)
-    buckets = [np.unique((c.path // w) // k * wb + (c.path % w) // k) for c in cands]
-    sizes = np.array([b.size for b in buckets], dtype=np.int64)
-    if n < 2 or not sizes.any():
+    buckets = [(c.path // w) // k * wb + (c.path % w) // k for c in cands]
+    if n < 2 or not any(b.size for b in buckets):
         return out
-    ids, col = np.unique(np.concatenate(buckets), return_inverse=True)
-    incidence = np.zeros((n, ids.size), dtype=np.int64)
-    incidence[np.repeat(np.arange(n), sizes), col.reshape(-1)] = 1
+    # the incidence of candidates and distinct buckets, marked on the bucket grid (the
+    # same 0/1 matrix as from np.unique of each path's buckets, without numpy's costly
+    # hash-based unique); sizes and intersections are exact integer counts of it, the
+    # latter a float product (integers far below 2**53, so exact too)
+    cells = np.concatenate(buckets)
+    mark = np.zeros(-(-h // k) * wb, dtype=bool)
+    mark[cells] = True
+    slot = np.cumsum(mark) - 1
+    incidence = np.zeros((n, int(slot[-1]) + 1))
+    incidence[np.repeat(np.arange(n), [b.size for b in buckets]), slot[cells]] = 1.0
+    sizes = incidence.sum(axis=1).astype(np.int64)
     shared = incidence @ incidence.T
     den = np.minimum(sizes[:, None], sizes[None, :])
     robots = np.array([c.robot for c in cands])
