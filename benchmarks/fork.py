@@ -12,7 +12,9 @@ process ``--samples`` times (after one warm-up) and reports, median over the sam
 * ``fork_start_s``      the fork's own start (``engine.whatif``: snapshot, fold and
                         re-simulation of the ticks after it, prefix copy), and its parts;
 * ``in_process_s``      ``engine.whatif.whatif`` called again in this process (imports and
-                        caches warm: a session that scrubs a timeline), to the first decision.
+                        caches warm: a session that scrubs a timeline), to the first decision;
+* ``import_s``          the module imports of one such fork (``python -X importtime``, less a
+                        bare interpreter's): the part of ``first_decision_s`` no fork start lowers.
 
 Also the cost of writing snapshots during ``run`` (the run's wall time with and without
 them, ``--no-overhead`` skips the second run) and their size on disk. Python may not
@@ -76,6 +78,26 @@ def fork_once(log: Path, tick: int, out: Path, env: dict[str, str]) -> dict[str,
     timing = dict(info["timing"])
     timing["first_decision_process_s"] = timing["first_decision_unix"] - launched
     return timing
+
+
+def import_s(log: Path, tick: int, out: Path, env: dict[str, str]) -> float:
+    """Seconds of module imports in one fork at ``tick`` (``python -X importtime``: the sum of
+    the top-level imports' cumulative times, less a bare interpreter's): the floor under
+    ``first_decision_s`` that no fork start can lower."""
+
+    def total(args: list[str]) -> int:
+        p = subprocess.run([sys.executable, "-X", "importtime", *args], env=env, capture_output=True, text=True, cwd=ROOT)
+        us = 0
+        for line in p.stderr.splitlines():
+            if line.startswith("import time:") and "cumulative" not in line:
+                _self, cumulative, name = line[len("import time:"):].split("|", 2)
+                if name.startswith(" ") and not name.startswith("  "):
+                    us += int(cumulative)
+        return us
+
+    bare = total(["-c", "pass"])
+    cmd = total([str(ENTRY), "whatif", str(log), "--from-tick", str(tick), "--ticks", "1", "--out", str(out), "--json"])
+    return round((cmd - bare) / 1e6, 3)
 
 
 def in_process(log: Path, tick: int, out: Path) -> float:
@@ -150,6 +172,7 @@ def main() -> None:
                 "snapshot_tick": rows[0]["snapshot_tick"], "folded_events": rows[0]["folded_events"],
                 "resimulated_ticks": rows[0]["resimulated_ticks"],
                 "in_process_s": round(statistics.median(in_proc), 3),
+                "import_s": import_s(log, k, work / f"i{k}.mcap", env),
             }
         result["forks"] = per_tick
         result["worst_first_decision_s"] = max(v["first_decision_s"] for v in per_tick.values())
@@ -162,7 +185,8 @@ def main() -> None:
         print(f"run: {result['run_s']} s with snapshots, {result['run_without_snapshots_s']} s without")
     for k, v in result["forks"].items():
         print(f"fork at {k}: first decision {v['first_decision_s']} s after launch ({v['in_command_s']} s in the command, "
-              f"fork start {v['fork_start_s']} s from the snapshot at {v['snapshot_tick']}); in process {v['in_process_s']} s")
+              f"fork start {v['fork_start_s']} s from the snapshot at {v['snapshot_tick']}, imports {v['import_s']} s); "
+              f"in process {v['in_process_s']} s")
     print(json.dumps(result, sort_keys=True))
 
 
