@@ -114,7 +114,7 @@ def in_process(log: Path, tick: int, out: Path) -> float:
     raw = read_raw(log)
     start = raw.event(0)
     mission = mission_from_dict(start.mission)  # type: ignore[attr-defined]
-    gateway = build_gateway(mission.models, mode="whatif", recorded=raw.where(["ModelResponded"]))
+    gateway = build_gateway(mission.models, mode="whatif", recorded=raw.recorded_answers())
     policy = policy_from_log(start.preset, start.policy)  # type: ignore[attr-defined]
     whatif(raw, tick, policy, make_adapter, gateway, out, parent_path=str(log), snapshots=SnapshotStore(snapshot_dir(log)), ticks=1,
            on_tick=lambda _s: first.append(time.perf_counter() - t0) if not first else None)

@@ -698,7 +698,7 @@ def whatif(log: str, from_tick: int, preset: str | None, sets: tuple[str, ...], 
             policy = type(policy)(policy.preset, apply_overrides(policy.config, _overrides(sets)))
     else:
         policy = make_policy(preset, _overrides(sets))
-    recorded = raw.where(["ModelResponded"])
+    recorded = raw.recorded_answers()  # each decoded when the fork is served it
     # endpoints and key variables never from the log: the user's, or none
     llm = llm_for_log(mission.models, llm_url, llm_key_env, llm_model)
     gateway = build_gateway(mission.models, mode="whatif", recorded=recorded, llm=llm)

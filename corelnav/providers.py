@@ -42,13 +42,13 @@ from __future__ import annotations
 import os
 import re
 import tomllib
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Final
 
 from engine.events.types import ModelResponded
-from engine.gateway import Gateway, GatewayMode, Provider, ProviderAnswer
+from engine.gateway import Gateway, GatewayMode, Provider, ProviderAnswer, RecordedAnswer
 from engine.mission import LLMSpec, Mission, ModelConfigError, ModelsSpec
 
 ENV_URL: Final = "CORELNAV_LLM_URL"
@@ -256,7 +256,7 @@ def warm_embedder(name: str) -> None:
     MiniLMEmbedder.warm()
 
 
-def build_gateway(spec: ModelsSpec, mode: GatewayMode = "live", recorded: list[ModelResponded] | None = None,
+def build_gateway(spec: ModelsSpec, mode: GatewayMode = "live", recorded: Sequence[ModelResponded | RecordedAnswer] | None = None,
                   llm: LLMSpec | None | _FromMission = FROM_MISSION) -> Gateway:
     """The gateway of ``spec``. ``llm``: the endpoint of the LLM kinds; by default the
     spec's own in ``live`` mode (a mission the user gave) and *none* in ``replay`` and

@@ -53,6 +53,17 @@ class Provider(Protocol):
     def call(self, kind: str, payload: dict[str, Any]) -> ProviderAnswer: ...
 
 
+class RecordedAnswer(Protocol):
+    """A recorded ``ModelResponded`` that is decoded only when it is served (a what-if fork
+    of a long log holds thousands of answers and serves a few: decoding them all, vectors
+    and validation included, cost a tenth of a second before its first decision, issue 12)."""
+
+    @property
+    def key(self) -> str: ...
+
+    def answer(self) -> ModelResponded: ...
+
+
 class ReplayMiss(RuntimeError):
     """Strict replay asked for a model answer the log does not have."""
 
@@ -65,13 +76,13 @@ class Gateway:
         self,
         providers: Iterable[Provider] = (),
         mode: GatewayMode = "live",
-        recorded: Iterable[ModelResponded] = (),
+        recorded: Iterable[ModelResponded | RecordedAnswer] = (),
     ) -> None:
         self.providers = list(providers)
         self.mode: GatewayMode = mode
         # Several identical requests may have been answered differently (a retry after
         # a transport failure): serve them in recorded order.
-        self._recorded: dict[str, deque[ModelResponded]] = defaultdict(deque)
+        self._recorded: dict[str, deque[ModelResponded | RecordedAnswer]] = defaultdict(deque)
         for r in recorded:
             self._recorded[r.key].append(r)
         self.calls = 0
@@ -87,7 +98,8 @@ class Gateway:
         if self.mode in ("replay", "whatif"):
             queue = self._recorded.get(req.key)
             if queue:
-                rec = queue.popleft() if len(queue) > 1 else queue[0]
+                entry = queue.popleft() if len(queue) > 1 else queue[0]
+                rec = entry if isinstance(entry, ModelResponded) else entry.answer()
                 self.served_from_log += 1
                 return rec.model_copy(update={"request_id": req.request_id, "tick": tick, "seq": -1})
             if self.mode == "replay":

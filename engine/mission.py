@@ -223,8 +223,28 @@ def _walk(data: Any) -> Iterator[tuple[tuple[Any, ...], Any, int]]:
             stack.extend((path + (i,), x, depth + 1) for i, x in reversed(list(enumerate(v))))
 
 
+def _tree_fine(data: Any) -> bool:
+    """Whether no value is nested too deeply and every number is finite: the check of
+    :func:`_tree_problem` without the paths (a log's mission, world included, holds tens
+    of thousands of values; building a path for each cost a fork 20 ms, issue 12)."""
+    stack: list[tuple[Any, int]] = [(data, 0)]
+    while stack:
+        v, depth = stack.pop()
+        if depth > MAX_JSON_DEPTH:
+            return False
+        if isinstance(v, dict):
+            stack.extend((x, depth + 1) for x in v.values())
+        elif isinstance(v, list | tuple):
+            stack.extend((x, depth + 1) for x in v)
+        elif isinstance(v, float) and not math.isfinite(v):
+            return False
+    return True
+
+
 def _tree_problem(data: Any) -> tuple[str, str] | None:
     """A value nested too deeply or a number that is not finite (NaN, Infinity)."""
+    if _tree_fine(data):
+        return None
     for path, v, depth in _walk(data):
         if depth > MAX_JSON_DEPTH:
             return _loc(path[:4]) + "...", f"nested deeper than {MAX_JSON_DEPTH} levels (the limit of a mission file)"

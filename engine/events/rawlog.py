@@ -102,6 +102,10 @@ class RawLog:
         end = len(self.messages) if hi is None else hi
         return [self.event(i) for i in range(lo, end) if self.messages[i].type_name in names]
 
+    def recorded_answers(self) -> list[RecordedAnswer]:
+        """The log's ``ModelResponded`` messages for a gateway, each decoded when served."""
+        return [RecordedAnswer(self, i) for i, m in enumerate(self.messages) if m.type_name == "ModelResponded"]
+
     def raw_key(self, n: int) -> str:
         """SHA-256 of the first ``n`` messages as stored (``raw_digest_update``)."""
         return self.raw_keys([n])[n]
@@ -134,6 +138,22 @@ class RawLog:
         raw = RawLog(path, msgs)
         raw._decoded.update(enumerate(events))
         return raw
+
+
+@dataclass(frozen=True, eq=False)
+class RecordedAnswer:
+    """Message ``index`` of ``raw``, a ``ModelResponded``: its request key from the message's
+    JSON, the event itself decoded on :meth:`answer` (``engine.gateway.RecordedAnswer``)."""
+
+    raw: RawLog
+    index: int
+
+    @property
+    def key(self) -> str:
+        return str(self.raw.messages[self.index].header["key"])
+
+    def answer(self) -> Any:
+        return self.raw.event(self.index)
 
 
 def raw_digest_update(h: Any, topic: str, data: bytes) -> None:
@@ -259,4 +279,4 @@ def read_raw(path: str | Path, topic_prefix: str = "/corelnav/") -> RawLog:
     return RawLog(str(p), msgs)
 
 
-__all__ = ["RawLog", "RawLogUnavailable", "RawMessage", "raw_digest_update", "read_raw"]
+__all__ = ["RawLog", "RawLogUnavailable", "RawMessage", "RecordedAnswer", "raw_digest_update", "read_raw"]

@@ -166,3 +166,26 @@ def test_a_rerun_to_the_same_log_replaces_its_snapshots_and_none_can_be_asked_fo
     bare = tmp_path / "bare.mcap"
     res = CliRunner().invoke(main, ["run", str(mission), "--out", str(bare), "--ticks", "12", "--snapshot-every", "0"])
     assert res.exit_code == 0 and not snapshot_dir(bare).exists()
+
+
+def test_recorded_answers_are_decoded_only_when_a_fork_is_served_them(parent: Path) -> None:
+    """The gateway indexes a log's answers by request key from their JSON; an answer is
+    decoded (validated, vectors and all) only when served, and is then the logged event."""
+    from engine.events.rawlog import read_raw
+    from engine.events.types import ModelRequested, ModelResponded
+    from engine.gateway import Gateway
+
+    raw = read_raw(parent)
+    answers = raw.recorded_answers()
+    assert len(answers) == sum(m.type_name == "ModelResponded" for m in raw.messages) > 0
+    gateway = Gateway([], mode="replay", recorded=answers)
+    assert raw._decoded == {}  # indexing decoded nothing
+    served = answers[-1]
+    logged = served.answer()
+    assert isinstance(logged, ModelResponded) and logged.key == served.key
+    req = next(e for e in raw.where(["ModelRequested"]) if isinstance(e, ModelRequested) and e.key == served.key)
+    decoded_before = set(raw._decoded)
+    got = gateway.resolve(req, tick=req.tick)
+    assert got.key == logged.key and got.payload == logged.payload and got.request_id == req.request_id
+    # only that answer was decoded for the gateway (besides the requests read here)
+    assert {i for i in set(raw._decoded) - decoded_before if raw.messages[i].type_name == "ModelResponded"} <= {served.index}
