@@ -39,6 +39,7 @@ from engine.policies.config import JointConfig, PolicyConfig
 from engine.policies.planning import build_graph, fields_from
 from engine.policies.raster import label
 from engine.policies.shortlists import Candidate, FrontierContext
+from engine.policies.visibility import WordClasses, pack_weighted, weighted_popcount
 
 #: coarsening of the traversability grid for d_geo
 DGEO_FACTOR = 3
@@ -53,19 +54,14 @@ class Solution:
     q: float
 
 
-#: ``(weight, first word, end word)`` of each weight class of a ``_bitsets`` row
-WordClasses = tuple[tuple[int, int, int], ...]
-
-
 def _bitsets(sets: list[np.ndarray], weight: np.ndarray) -> tuple[np.ndarray, WordClasses]:
     """Rows of packed uint64 bits, one bit per coarse cell of the sets' union, and its word classes.
 
-    A coarse cell ``u`` weighs ``weight[u]`` map cells. The cells are grouped by weight,
-    each group starting on a word boundary, so every word holds cells of one weight and
-    the weighted size of a row (or of an OR of rows) is ``sum over classes of weight x
-    popcount`` (``_popcount``): exact integers, the same count as one bit per map cell,
-    with a fraction of the words to OR (a fully unknown cell weighs 4 map cells at
-    ``vis_factor`` 2). Cells in no set own no bits: they are outside the universe.
+    A coarse cell ``u`` weighs ``weight[u]`` map cells; ``visibility.pack_weighted`` groups
+    the bits by weight, so the weighted size of a row (or of an OR of rows) is exact
+    (``weighted_popcount``) with a fraction of the words one bit per map cell took (a
+    fully unknown cell weighs 4 map cells at ``vis_factor`` 2). Cells in no set own no
+    bits: they are outside the universe.
     """
     cells = np.concatenate(sets) if sets else np.zeros(0, dtype=np.int64)
     # the sorted union as np.unique gives it, by marking cells of the (small) coarse grid:
@@ -73,33 +69,24 @@ def _bitsets(sets: list[np.ndarray], weight: np.ndarray) -> tuple[np.ndarray, Wo
     mark = np.zeros(weight.size, dtype=bool)
     mark[cells] = True
     universe = np.flatnonzero(mark)
-    w = weight.reshape(-1)[universe].astype(np.int64)
-    col = np.zeros(universe.size, dtype=np.int64)
-    classes: list[tuple[int, int, int]] = []
-    word = 0
-    for v in np.unique(w).tolist():
-        at = np.flatnonzero(w == v)
-        col[at] = word * 64 + np.arange(at.size)
-        n = (at.size + 63) // 64
-        if v > 0:
-            classes.append((int(v), word, word + n))
-        word += n
-    out = np.zeros((len(sets), max(1, word) * 64), dtype=bool)
+    slot = np.cumsum(mark) - 1
+    member = np.zeros((len(sets), universe.size), dtype=bool)
     if sets:
-        rows = np.repeat(np.arange(len(sets)), [s.size for s in sets])
-        slot = np.zeros(weight.size, dtype=np.int64)
-        slot[universe] = col
-        out[rows, slot[cells]] = True
-    return np.packbits(out, axis=1, bitorder="little").view(np.uint64), tuple(classes)
+        member[np.repeat(np.arange(len(sets)), [s.size for s in sets]), slot[cells]] = True
+    return pack_weighted(member, weight.reshape(-1)[universe])
 
 
-def _popcount(words: np.ndarray, classes: WordClasses) -> np.ndarray:
-    """Weighted number of set bits per row of ``words`` (see ``_bitsets``), as float64."""
-    counts = np.bitwise_count(words)
-    total = np.zeros(words.shape[:-1], dtype=np.int64)
-    for v, a, b in classes:
-        total += v * counts[..., a:b].sum(axis=-1, dtype=np.int64)
-    return total.astype(np.float64)
+#: valid tuples (T, m) of pool indices and their U and V^end bitset unions (T, words)
+Partial = tuple[np.ndarray, np.ndarray, np.ndarray]
+
+
+def _part(entry: Partial | None) -> Partial:
+    assert entry is not None
+    return entry
+
+
+def _rows(entry: Partial | None) -> int:
+    return int(_part(entry)[0].shape[0])
 
 
 class JointProblem:
@@ -132,8 +119,8 @@ class JointProblem:
         self.valid = (fid[:, None] != fid[None, :]) & (eu >= cfg.min_separation_m - 1e-9)
         self.dgeo = _dgeo(ctx, self.cands, cfg.sep_cap_m, eu)
         self.conflict = _conflicts(ctx, self.cands, cfg.conflict_cell_m)
-        #: ``_partial``'s memo: robot prefix -> valid tuples and their unions (or None)
-        self._partials: dict[tuple[str, ...], tuple[np.ndarray, np.ndarray, np.ndarray] | None] = {}
+        #: ``_partials``' memo: robot prefix -> valid tuples and their unions (or None)
+        self._partials_memo: dict[tuple[str, ...], Partial | None] = {}
 
     def index_of(self, cand: Candidate) -> int:
         """Pool index of ``cand`` (by identity); -1 when absent."""
@@ -157,8 +144,8 @@ class JointProblem:
         picks = np.asarray(picks, dtype=np.int64).reshape(picks.shape[0], -1)
         m = picks.shape[1]
         ub, eb = unions if unions is not None else self.union_bits(picks)
-        g_u = _popcount(ub, self.uclasses)
-        g_e = _popcount(eb, self.eclasses)
+        g_u = weighted_popcount(ub, self.uclasses)
+        g_e = weighted_popcount(eb, self.eclasses)
         g = g_u + self.eta * g_e
         pairs = list(itertools.combinations(range(m), 2))
         denom = max(1, len(pairs))
@@ -189,8 +176,8 @@ class JointProblem:
         denom = max(1, len(pairs))
         return {
             "G_union": float(
-                _popcount(np.bitwise_or.reduce(self.ubits[p], axis=1), self.uclasses)[0]
-                + self.eta * _popcount(np.bitwise_or.reduce(self.ebits[p], axis=1), self.eclasses)[0]
+                weighted_popcount(np.bitwise_or.reduce(self.ubits[p], axis=1), self.uclasses)[0]
+                + self.eta * weighted_popcount(np.bitwise_or.reduce(self.ebits[p], axis=1), self.eclasses)[0]
             ),
             "O": float(self.O[p].mean()),
             "B": float(self.B[p].mean()),
@@ -230,47 +217,74 @@ class JointProblem:
         i = int(np.argmax(q))  # first maximum = lexicographically smallest picks
         return Solution(tuple(robots), tuple(int(x) for x in picks[i]), float(q[i]))
 
-    def _partial(self, robots: tuple[str, ...], keep: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
-        """``exhaustive``'s valid tuples over ``robots`` (in order) with their bitset unions.
+    def _partial(self, robots: tuple[str, ...], keep: bool = True) -> Partial | None:
+        """``exhaustive``'s valid tuples over ``robots`` (in order) with their bitset unions."""
+        return self._partials([robots], keep)[0]
 
-        Memoized per robot prefix (read-only arrays): the tuples after the first ``k``
-        robots depend on those robots alone, and ``solve_largest`` enumerates subsets in
-        lexicographic order, so subsets that share a prefix extend the same arrays (the
-        same rows in the same order as enumerating each subset from scratch). ``keep``:
-        memoize this result too (``exhaustive`` does not keep its full tuples: they are
-        the largest arrays and no other subset extends them).
+    def _partials(self, keys: Sequence[tuple[str, ...]], keep: bool = True) -> list[Partial | None]:
+        """``_partial`` of each of ``keys`` (robot tuples, all of one length).
+
+        The valid tuples over ``robots`` are those over ``robots[:-1]`` (each extended by
+        every option of the last robot, in option order) whose new pairs are valid: in
+        lexicographic order, the same rows as enumerating all tuples and filtering. They
+        are memoized per robot prefix (read-only arrays): ``solve_largest`` enumerates
+        subsets in lexicographic order, so subsets that share a prefix extend the same
+        arrays. ``keep``: memoize these results too (``exhaustive`` does not keep its full
+        tuples: they are the largest arrays and no other subset extends them).
+
+        Why in batches: the keys that are not memoized yet are extended together, one
+        numpy pass per length for all of them (a row's validity and unions are computed
+        row by row, so batching changes no row), where one pass per key was mostly
+        numpy's per-call overhead with dozens of subsets.
         """
-        if robots in self._partials:
-            return self._partials[robots]
-        if not robots:
-            out: tuple[np.ndarray, np.ndarray, np.ndarray] | None = (
+        got: dict[tuple[str, ...], Partial | None] = {k: self._partials_memo[k] for k in keys if k in self._partials_memo}
+        todo = [k for k in dict.fromkeys(keys) if k not in got]
+        if todo and not todo[0]:
+            got[()] = (
                 np.zeros((1, 0), dtype=np.int64),
                 np.zeros((1, self.ubits.shape[1]), dtype=self.ubits.dtype),
                 np.zeros((1, self.ebits.shape[1]), dtype=self.ebits.dtype),
             )
-        else:
-            prev = self._partial(robots[:-1])
-            out = None
-            if prev is not None:
-                picks, ub, eb = prev
-                opts = np.array(self.options[robots[-1]], dtype=np.int64)
-                parent = np.repeat(np.arange(picks.shape[0]), opts.size)
-                new = np.tile(opts, picks.shape[0])
+        elif todo:
+            heads = list(dict.fromkeys(k[:-1] for k in todo))
+            parents = dict(zip(heads, self._partials(heads), strict=True))
+            live = [k for k in todo if parents[k[:-1]] is not None]
+            got.update({k: None for k in todo if parents[k[:-1]] is None})
+            if live:
+                used = list(dict.fromkeys(k[:-1] for k in live))
+                first = dict(zip(used, np.cumsum([0, *(_rows(parents[h]) for h in used[:-1])]).tolist(), strict=True))
+                picks = np.concatenate([_part(parents[h])[0] for h in used])
+                ub = np.concatenate([_part(parents[h])[1] for h in used])
+                eb = np.concatenate([_part(parents[h])[2] for h in used])
+                opts = [np.array(self.options[k[-1]], dtype=np.int64) for k in live]
+                count = np.array([_rows(parents[k[:-1]]) * o.size for k, o in zip(live, opts, strict=True)], dtype=np.int64)
+                seg = np.repeat(np.arange(len(live)), count)
+                # row j of key k: parent row j // |opts|, option j % |opts| (as repeat/tile)
+                j = np.arange(int(count.sum())) - np.repeat(np.cumsum(count) - count, count)
+                width = np.repeat(np.array([o.size for o in opts], dtype=np.int64), count)
+                parent = np.repeat(np.array([first[k[:-1]] for k in live], dtype=np.int64), count) + j // width
+                all_opts = np.concatenate(opts)
+                new = all_opts[np.repeat(np.cumsum([0, *(o.size for o in opts[:-1])]), count) + j % width]
                 ok = np.ones(parent.size, dtype=bool)
-                for a in range(picks.shape[1]):
-                    ok &= self.valid[picks[parent, a], new]
-                parent, new = parent[ok], new[ok]
-                if parent.size:
-                    out = (np.concatenate([picks[parent], new[:, None]], axis=1), ub[parent] | self.ubits[new], eb[parent] | self.ebits[new])
-        if not keep:
-            return out
-        if out is not None:
-            for arr in out:
-                arr.setflags(write=False)
-        if len(self._partials) >= 512:
-            self._partials.clear()
-        self._partials[robots] = out
-        return out
+                for col in range(picks.shape[1]):
+                    ok &= self.valid[picks[parent, col], new]
+                seg, parent, new = seg[ok], parent[ok], new[ok]
+                rows = np.concatenate([picks[parent], new[:, None]], axis=1)
+                ubs, ebs = ub[parent] | self.ubits[new], eb[parent] | self.ebits[new]
+                ends = np.cumsum(np.bincount(seg, minlength=len(live))).tolist()
+                for i, k in enumerate(live):
+                    lo, hi = (ends[i - 1] if i else 0), ends[i]
+                    got[k] = (rows[lo:hi], ubs[lo:hi], ebs[lo:hi]) if hi > lo else None
+        if keep and todo:
+            if len(self._partials_memo) + len(todo) > 512:
+                self._partials_memo.clear()
+            for k in todo:
+                entry = got[k]
+                if entry is not None:
+                    for arr in entry:
+                        arr.setflags(write=False)
+                self._partials_memo[k] = entry
+        return [got[k] for k in keys]
 
     def beam(self, robots: Sequence[str], width: int) -> Solution | None:
         """Beam search: extend partial tuples robot by robot, keep the ``width`` best by Q."""
@@ -340,8 +354,7 @@ class JointProblem:
         parts: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
         spans: list[tuple[tuple[str, ...], int, int]] = []
         start = 0
-        for subset in subsets:
-            got = self._partial(subset, keep=False)
+        for subset, got in zip(subsets, self._partials(subsets, keep=False), strict=True):
             if got is None:
                 out[subset] = None
                 continue
@@ -364,7 +377,8 @@ class JointProblem:
         is the largest such choice over subsets of the robots: a depth-first search robot
         by robot (take one of its options compatible with those taken, or skip it) on
         bitmasks of compatible options, cut where even every remaining robot with a
-        compatible option could not beat the best found.
+        compatible option, or one robot per frontier among those options, could not beat
+        the best found (and stopped at the most the frontiers allow).
         """
         per_robot = [list(self.options.get(r, ())) for r in robots]
         nodes = [o for opts in per_robot for o in opts]
@@ -380,13 +394,27 @@ class JointProblem:
             own.append(((1 << len(opts)) - 1) << start)
             start += len(opts)
         n = len(robots)
+        # the options of each frontier: a valid tuple's goals are distinct frontiers, so it
+        # serves at most as many robots as there are frontiers among its options
+        by_frontier: dict[int, int] = {}
+        for bit, o in enumerate(nodes):
+            fid = self.cands[o].frontier.id
+            by_frontier[fid] = by_frontier.get(fid, 0) | 1 << bit
+        fronts = list(by_frontier.values())
+        later = [0] * (n + 1)  # the options of robots k.. (bitmask)
+        for j in range(n - 1, -1, -1):
+            later[j] = later[j + 1] | own[j]
+        cap = min(n, len(fronts))
         best = 0
 
         def search(k: int, cand: int, size: int) -> None:
             nonlocal best
-            if best == n or size + n - k <= best:
+            if best == cap or size + n - k <= best:
                 return  # (the second: even every remaining robot could not beat ``best``)
             if size + sum(1 for j in range(k, n) if cand & own[j]) <= best:
+                return
+            live = cand & later[k]
+            if size + sum(1 for m in fronts if live & m) <= best:
                 return
             if k == n:
                 best = size
@@ -459,8 +487,8 @@ def _conflicts(ctx: FrontierContext, cands: list[Candidate], cell_m: float) -> n
     """Pairwise corridor conflict ``C = |B_a ∩ B_b| / min(|B_a|, |B_b|)`` of path buckets.
 
     Zero for two candidates of one robot and where either path is empty. The
-    intersection sizes of all pairs come from one product of the candidates' bucket
-    incidence matrix with itself (exact integer counts).
+    intersection sizes of all pairs come from the candidates' bucket sets as bit rows
+    (exact integer counts).
     """
     n = len(cands)
     out = np.zeros((n, n))
@@ -470,18 +498,19 @@ def _conflicts(ctx: FrontierContext, cands: list[Candidate], cell_m: float) -> n
     buckets = [(c.path // w) // k * wb + (c.path % w) // k for c in cands]
     if n < 2 or not any(b.size for b in buckets):
         return out
-    # the incidence of candidates and distinct buckets, marked on the bucket grid (the
-    # same 0/1 matrix as from np.unique of each path's buckets, without numpy's costly
-    # hash-based unique); sizes and intersections are exact integer counts of it, the
-    # latter a float product (integers far below 2**53, so exact too)
+    # each candidate's distinct buckets as a row of bits over the buckets met (marked on
+    # the bucket grid: the sets np.unique of each path gave, without numpy's costly
+    # hash-based unique); sizes and pairwise intersections are exact popcounts (not a
+    # BLAS product: a multithreaded one of this size was slow on a busy machine)
     cells = np.concatenate(buckets)
     mark = np.zeros(-(-h // k) * wb, dtype=bool)
     mark[cells] = True
     slot = np.cumsum(mark) - 1
-    incidence = np.zeros((n, int(slot[-1]) + 1))
-    incidence[np.repeat(np.arange(n), [b.size for b in buckets]), slot[cells]] = 1.0
-    sizes = incidence.sum(axis=1).astype(np.int64)
-    shared = incidence @ incidence.T
+    incidence = np.zeros((n, -(-(int(slot[-1]) + 1) // 64) * 64), dtype=bool)
+    incidence[np.repeat(np.arange(n), [b.size for b in buckets]), slot[cells]] = True
+    bits = np.packbits(incidence, axis=1, bitorder="little").view(np.uint64)
+    sizes = np.bitwise_count(bits).sum(axis=1, dtype=np.int64)
+    shared = np.bitwise_count(bits[:, None, :] & bits[None, :, :]).sum(axis=2, dtype=np.int64)
     den = np.minimum(sizes[:, None], sizes[None, :])
     robots = np.array([c.robot for c in cands])
     use = (robots[:, None] != robots[None, :]) & (den > 0)

@@ -183,10 +183,22 @@ def yield_to(state: MissionState, cmd: CommandIssued, ahead: Sequence[RobotState
         return None
     me = state.robot(cmd.robot)
     keep = planning.teammate_clearance_m + YIELD_MARGIN_M
-    trav = _without_discs(cache.traversable(occ, planning.clearance_m), occ, [(o.pose.x, o.pose.y) for o in ahead], planning.teammate_clearance_m)
+    base = cache.traversable(occ, planning.clearance_m)
+    trav = _without_discs(base, occ, [(o.pose.x, o.pose.y) for o in ahead], planning.teammate_clearance_m)
     start = snap_to_traversable(trav, occ.to_cell(me.pose.x, me.pose.y), occ.resolution)
-    graph = build_graph(trav, occ.resolution) if start is not None else None
-    if start is None or graph is None:
+    if start is None:
+        return None
+    # The graph of the cells around the start only: every move costs at least one cell
+    # width, so a path of at most YIELD_RADIUS_M never leaves this window (two cells of
+    # margin), and the bounded search finds the same cells at the same distances (float
+    # sums of the same moves) as on the whole map, for a fraction of the graph.
+    k = int(math.ceil(YIELD_RADIUS_M / occ.resolution)) + 2
+    local = np.zeros_like(trav)
+    ra, rb = max(0, start[0] - k), start[0] + k + 1
+    ca, cb = max(0, start[1] - k), start[1] + k + 1
+    local[ra:rb, ca:cb] = trav[ra:rb, ca:cb]
+    graph = build_graph(local, occ.resolution)
+    if graph is None:
         return None
     dist, _pred = fields_from(graph, [start], limit=YIELD_RADIUS_M)
     near = np.nonzero(np.isfinite(dist[0]))[0]
@@ -204,7 +216,8 @@ def yield_to(state: MissionState, cmd: CommandIssued, ahead: Sequence[RobotState
         return None
     order = np.lexsort((flat[ok], dist[0][near][ok]))
     cell = (int(flat[ok][order[0]] // occ.shape[1]), int(flat[ok][order[0]] % occ.shape[1]))
-    found = astar(trav, start, cell, occ.resolution)
+    grid = cache.search_grid(occ, planning.clearance_m)
+    found = astar(trav, start, cell, occ.resolution, grid.without(base, trav) if grid is not None else None)
     if found is None:  # pragma: no cover - the cell came from the same graph
         return None
     x, y = occ.to_xy(*cell)
@@ -242,12 +255,15 @@ def detour(state: MissionState, cmd: CommandIssued, planning: PlanningConfig, ca
     centres = [(o.pose.x, o.pose.y) for o in blockers]
     clearances = (planning.clearance_m, planning.clearance_min_m) if planning.clearance_min_m < planning.clearance_m else (planning.clearance_m,)
     for clearance in clearances:
-        trav = _without_discs(cache.traversable(occ, clearance), occ, centres, planning.teammate_clearance_m)
+        base = cache.traversable(occ, clearance)
+        trav = _without_discs(base, occ, centres, planning.teammate_clearance_m)
         start = snap_to_traversable(trav, occ.to_cell(me.pose.x, me.pose.y), occ.resolution)
         end = snap_to_traversable(trav, occ.to_cell(cmd.waypoint.x, cmd.waypoint.y), occ.resolution)
-        if start is None or end is None:
+        grid = cache.search_grid(occ, clearance)
+        if start is None or end is None or grid is None:
             continue
-        found = astar(trav, start, end, occ.resolution)
+        # the cached grid's A* preparation with the discs taken out (the same search)
+        found = astar(trav, start, end, occ.resolution, grid.without(base, trav))
         if found is None:
             continue
         path = path_waypoints(occ, trav, np.asarray(found[0], dtype=np.int64))
@@ -643,7 +659,7 @@ class CoRelNavPolicy:
             end = snap_to_traversable(trav, occ.to_cell(goal.x, goal.y), occ.resolution)
             if start is None or end is None:
                 continue
-            found = astar(trav, start, end, occ.resolution)
+            found = astar(trav, start, end, occ.resolution, cache.search_grid(occ, clearance))
             if found is None:
                 continue
             cells, _cost = found

@@ -310,7 +310,57 @@ def _moves_by_mask(wp: int, resolution: float) -> list[tuple[tuple[int, int, int
     return got
 
 
-def astar(trav: np.ndarray, start: Cell, goal: Cell, resolution: float) -> tuple[list[Cell], float] | None:
+@dataclass(frozen=True, eq=False)
+class SearchGrid:
+    """A traversable grid prepared for ``astar``: its bounding box and ``_move_masks`` there.
+
+    ``astar`` builds this from its grid on every call; a caller that searches one grid
+    many times, or grids that are that grid with some cells taken out (``without``),
+    passes it instead (``PlanCache.search_grid``).
+    """
+
+    box: tuple[int, int, int, int]
+    masks: np.ndarray
+
+    def without(self, trav0: np.ndarray, trav: np.ndarray) -> SearchGrid:
+        """The grid of ``trav``, a copy of ``trav0`` (this grid's) with some cells taken out.
+
+        Any box holding every traversable cell serves ``astar`` alike (see there), so the
+        box stays; a move is allowed on ``trav`` when it is on ``trav0`` and none of the
+        cells it needs (its two ends, a diagonal's two orthogonal neighbours) was taken
+        out, so the masks are ``trav0``'s with those moves cleared around each removed cell.
+        """
+        r0, r1, c0, c1 = self.box
+        rr, cc = np.nonzero(trav0[r0:r1, c0:c1] & ~trav[r0:r1, c0:c1])
+        if rr.size == 0:
+            return self
+        masks = self.masks.copy()
+        wp = masks.shape[1]
+        flat = masks.reshape(-1)
+        cells = (rr + 1) * wp + cc + 1  # flat indices in the padded box
+        for k, (dr, dc) in enumerate(MOVES):
+            clear = np.uint8(0xFF ^ (1 << k))
+            flat[cells - (dr * wp + dc)] &= clear  # the move that ends on a removed cell
+            if dr != 0 and dc != 0:  # a diagonal that needs a removed orthogonal neighbour
+                flat[cells - dr * wp] &= clear
+                flat[cells - dc] &= clear
+        flat[cells] = 0
+        masks.setflags(write=False)
+        return SearchGrid(self.box, masks)
+
+
+def search_grid(trav: np.ndarray) -> SearchGrid | None:
+    """``astar``'s preparation of ``trav`` (``None`` when nothing is traversable)."""
+    box = _bbox(trav)
+    if box is None:
+        return None
+    r0, r1, c0, c1 = box
+    masks = _move_masks(trav[r0:r1, c0:c1])
+    masks.setflags(write=False)
+    return SearchGrid(box, masks)
+
+
+def astar(trav: np.ndarray, start: Cell, goal: Cell, resolution: float, grid: SearchGrid | None = None) -> tuple[list[Cell], float] | None:
     """A* (heapq, octile heuristic) from ``start`` to ``goal``: ``(cells, length_m)`` or ``None``.
 
     Same move set and start snapping as ``distance_field``; ``goal`` must be traversable.
@@ -323,22 +373,23 @@ def astar(trav: np.ndarray, start: Cell, goal: Cell, resolution: float) -> tuple
     uses differences), with each cell's allowed moves precomputed (``_move_masks``), the
     best ``g`` in a list over the padded box, and an unreachable goal answered by the
     4-connected labels of :func:`reachable` instead of exhausting the start's component.
+    ``grid``: ``trav``'s ``SearchGrid`` when the caller has it (the same search).
     """
     src = snap_to_traversable(trav, start, resolution)
     h, w = trav.shape
     gr, gc = goal
     if src is None or not (0 <= gr < h and 0 <= gc < w) or not trav[gr, gc]:
         return None
-    box = _bbox(trav)
-    assert box is not None  # src is traversable
-    r0, r1, c0, c1 = box
+    grid = grid if grid is not None else search_grid(trav)
+    assert grid is not None  # src is traversable
+    r0, r1, c0, c1 = grid.box
     sub = trav[r0:r1, c0:c1]
     # reachable(trav, src, goal), on the box computed once (both cells are traversable)
     labels, _ = label(sub, 4)
     la = labels[src[0] - r0, src[1] - c0]
     if not (la != 0 and la == labels[gr - r0, gc - c0]):
         return None
-    allowed = _move_masks(sub).tobytes()
+    allowed = grid.masks.tobytes()
     wp = sub.shape[1] + 2
     diag = math.sqrt(2.0) - 2.0
     by_mask = _moves_by_mask(wp, resolution)
@@ -535,6 +586,125 @@ def smooth_path(
     return np.asarray(keep, dtype=np.int64)
 
 
+def smooth_paths(
+    trav: np.ndarray, paths: Sequence[np.ndarray], resolution: float, max_seg_m: float = 1.0, trees: Sequence[dict[tuple[int, int], int] | None] | None = None
+) -> list[np.ndarray]:
+    """``smooth_path`` of each of ``paths`` (cells (K, 2)), with ``trees[i]`` its memo.
+
+    Why: a plan string-pulls the paths of a few dozen candidates, each a handful of
+    windows, and one window at a time was mostly numpy's per-call overhead. Here the
+    paths advance together: each round checks the next window of every path not done
+    in one batch (``_window_steps``). Paths of one tree share its memo (``trees`` may
+    repeat a dict), also within a round. A path with cells outside the grid goes
+    through ``smooth_path`` itself.
+    """
+    trees = trees if trees is not None else [None] * len(paths)
+    out: list[np.ndarray | None] = [None] * len(paths)
+    h, w = trav.shape
+    window = max(4, int(math.ceil(4.0 * max_seg_m / resolution)))
+    # per path still to pull: (index, offset of its points in ``pts``, length, flat cells, kept corners)
+    live: list[tuple[int, int, int, list[int], list[int]]] = []
+    chunks: list[np.ndarray] = []
+    at = 0
+    for n, cells in enumerate(paths):
+        k = cells.shape[0]
+        if k <= 2:
+            out[n] = np.arange(k)
+        elif not bool(cells.min() >= 0 and cells[:, 0].max() <= h - 1 and cells[:, 1].max() <= w - 1):
+            out[n] = smooth_path(trav, cells, resolution, max_seg_m, trees[n])
+        else:
+            live.append((n, at, k, (cells[:, 0] * w + cells[:, 1]).tolist(), [0]))
+            chunks.append(cells)
+            at += k
+    pts = np.concatenate(chunks).astype(np.float64) if chunks else np.zeros((0, 2))
+    flat_trav = trav.reshape(-1)
+    while live:
+        # the windows to check this round, once per (memo, key) not memoized yet
+        todo: dict[tuple[int, tuple[int, int]], tuple[int, int]] = {}
+        for pos, (n, start, k, flat, keep) in enumerate(live):
+            i = keep[-1]
+            key = (flat[i], flat[min(k - 1, i + window)])
+            tree = trees[n]
+            if tree is None or key not in tree:
+                todo.setdefault((id(tree) if tree is not None else -1 - pos, key), (start + i, min(k - 1, i + window) - i))
+        found: dict[tuple[int, tuple[int, int]], int] = {}
+        if todo:
+            spans = np.array(list(todo.values()), dtype=np.int64)
+            found = dict(zip(todo, _window_steps(flat_trav, w, pts, spans[:, 0], spans[:, 1]), strict=True))
+        still: list[tuple[int, int, int, list[int], list[int]]] = []
+        for pos, (n, start, k, flat, keep) in enumerate(live):
+            i = keep[-1]
+            key = (flat[i], flat[min(k - 1, i + window)])
+            tree = trees[n]
+            step = tree.get(key) if tree is not None else None
+            if step is None:
+                step = found[(id(tree) if tree is not None else -1 - pos, key)]
+                if tree is not None:
+                    tree[key] = step
+            keep.append(i + step)
+            if i + step < k - 1:
+                still.append((n, start, k, flat, keep))
+            else:
+                out[n] = np.asarray(keep, dtype=np.int64)
+        live = still
+    return [np.asarray(o) for o in out]
+
+
+_LINSPACE_ROWS: list[np.ndarray] = [np.ones((0, 0))]
+
+
+def _linspace_rows(m_max: int) -> np.ndarray:
+    """Row ``m`` (``2 <= m < m_max``): ``_unit_steps(m)`` padded with 1.0 to ``m_max`` columns.
+
+    One read-only table, grown (to a power of two) when a longer row is needed.
+    """
+    table = _LINSPACE_ROWS[0]
+    if table.shape[0] < m_max:
+        size = 1 << max(6, (m_max - 1).bit_length())
+        table = np.ones((size, size))
+        for m in range(2, size):
+            table[m, :m] = _unit_steps(m)
+        table.setflags(write=False)
+        _LINSPACE_ROWS[0] = table
+    return table[:m_max, :m_max]
+
+
+def _window_steps(flat_trav: np.ndarray, width: int, pts: np.ndarray, first: np.ndarray, segs: np.ndarray) -> list[int]:
+    """``smooth_path``'s step for each window: from point ``first[k]`` of ``pts`` to the
+    ``segs[k]`` points after it, 1 + the last of them in line of sight (``_window_clear``).
+
+    A segment's samples are those of ``_window_clear``: its window's own
+    ``_unit_steps(m)``, ``m`` from the window's longest offset, and the same float
+    operations elementwise. The batch pads a shorter sample row with its last value
+    (t = 1, a sample already taken). The step only needs the last clear segment, so the
+    window's last segment is checked first (in open space it is clear: one segment of a
+    window's ~30), and only the windows where it is blocked check all their segments
+    (a shorter window padded with its last segment, which is not read back).
+    """
+    s_max = int(segs.max())
+    j = np.arange(s_max)
+    a = pts[first]
+    d = pts[first[:, None] + 1 + np.minimum(j[None, :], segs[:, None] - 1)] - a[:, None, :]
+    ms = np.maximum(np.ceil(np.abs(d).max(axis=(1, 2)) * 4.0).astype(np.int64) + 1, 2)
+    t = _linspace_rows(int(ms.max()) + 1)[ms]
+    steps = segs.copy()  # 1 + the last segment's index, where that segment is clear
+    dl = d[np.arange(d.shape[0]), segs - 1]
+    idx = np.rint(a[:, 0, None] + dl[:, 0, None] * t)
+    idx *= width
+    idx += np.rint(a[:, 1, None] + dl[:, 1, None] * t)
+    blocked = np.flatnonzero(~flat_trav[idx.astype(np.int64)].all(axis=1) & (segs > 1))
+    if blocked.size:
+        a, d, t = a[blocked], d[blocked], t[blocked]
+        idx3 = np.rint(a[:, 0, None, None] + d[:, :, 0, None] * t[:, None, :])
+        idx3 *= width
+        idx3 += np.rint(a[:, 1, None, None] + d[:, :, 1, None] * t[:, None, :])
+        ok = np.asarray(flat_trav[idx3.astype(np.int64)].all(axis=2))
+        ok[:, 0] = True  # adjacent path cells are always connected
+        ok &= j[None, :] < segs[blocked, None]
+        steps[blocked] = s_max - np.argmax(ok[:, ::-1], axis=1)
+    return steps.tolist()
+
+
 def path_waypoints(
     occ: OccupancyMap, trav: np.ndarray, cells: np.ndarray, max_seg_m: float = 0.5, tree: dict[tuple[int, int], int] | None = None
 ) -> tuple[tuple[float, float], ...]:
@@ -553,11 +723,31 @@ def path_waypoints(
         return ()
     if cells.shape[0] == 1:
         return (occ.to_xy(int(cells[0, 0]), int(cells[0, 1])),)
-    keep = smooth_path(trav, cells, occ.resolution, max_seg_m, tree)
+    return _corner_waypoints(occ, cells, smooth_path(trav, cells, occ.resolution, max_seg_m, tree), max_seg_m)
+
+
+def paths_waypoints(
+    occ: OccupancyMap, trav: np.ndarray, paths: Sequence[np.ndarray], max_seg_m: float = 0.5, trees: Sequence[dict[tuple[int, int], int] | None] | None = None
+) -> list[tuple[tuple[float, float], ...]]:
+    """``path_waypoints`` of each of ``paths`` (``trees[i]``: its memo), string-pulled together (``smooth_paths``)."""
+    cells = [np.asarray(c, dtype=np.int64).reshape(-1, 2) for c in paths]
+    keeps = smooth_paths(trav, cells, occ.resolution, max_seg_m, trees)
+    out: list[tuple[tuple[float, float], ...]] = []
+    for c, keep in zip(cells, keeps, strict=True):
+        if c.shape[0] == 0:
+            out.append(())
+        elif c.shape[0] == 1:
+            out.append((occ.to_xy(int(c[0, 0]), int(c[0, 1])),))
+        else:
+            out.append(_corner_waypoints(occ, c, keep, max_seg_m))
+    return out
+
+
+def _corner_waypoints(occ: OccupancyMap, cells: np.ndarray, keep: np.ndarray, max_seg_m: float) -> tuple[tuple[float, float], ...]:
+    """``path_waypoints`` from the kept corners ``keep`` of ``cells``: each segment split evenly."""
     out: list[tuple[float, float]] = []
-    for a, b in zip(keep[:-1], keep[1:], strict=True):
-        ra, ca = (float(v) for v in cells[a])
-        rb, cb = (float(v) for v in cells[b])
+    pts = cells[keep].astype(np.float64).tolist()  # the corners as Python floats (exact small integers)
+    for (ra, ca), (rb, cb) in zip(pts[:-1], pts[1:], strict=True):
         length = math.hypot(rb - ra, cb - ca) * occ.resolution
         n = max(1, int(math.ceil(length / max_seg_m - 1e-9)))
         for s in range(1, n + 1):
@@ -588,6 +778,7 @@ class PlanCache:
         self._grids: dict[int, np.ndarray] = {}
         self._trav: dict[tuple[int, float], np.ndarray] = {}
         self._graph: dict[tuple[int, float], Graph | None] = {}
+        self._search: dict[tuple[int, float], SearchGrid | None] = {}
         self._rows: dict[tuple[int, float, Cell], tuple[np.ndarray, np.ndarray]] = {}
         self._dist: dict[tuple[int, float, Cell], np.ndarray] = {}
 
@@ -605,6 +796,13 @@ class PlanCache:
             trav.setflags(write=False)
             self._trav[key] = trav
         return trav
+
+    def search_grid(self, occ: OccupancyMap, clearance_m: float) -> SearchGrid | None:
+        """``search_grid`` of the cached traversable grid (``astar``'s preparation)."""
+        key = self._key(occ, clearance_m)
+        if key not in self._search:
+            self._search[key] = search_grid(self.traversable(occ, clearance_m))
+        return self._search[key]
 
     def graph(self, occ: OccupancyMap, clearance_m: float) -> Graph | None:
         """``build_graph`` of the cached traversable grid."""

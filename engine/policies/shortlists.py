@@ -50,11 +50,19 @@ from engine.policies.planning import (
     action_count,
     flat_to_cells,
     path_waypoints,
+    paths_waypoints,
     snap_to_traversable,
     wrap_angle,
 )
 from engine.policies.rollouts import path_xy, rollout_poses, terminal_pose, walk_paths
-from engine.policies.visibility import VisGrid, camera_fov, vis_grid, visibility
+from engine.policies.visibility import (
+    VisGrid,
+    camera_fov,
+    pack_weighted,
+    vis_grid,
+    visibility,
+    weighted_popcount,
+)
 from engine.reducers.state import MissionState, OccupancyMap, RobotState
 
 
@@ -353,9 +361,11 @@ def build_context(state: MissionState, cfg: PolicyConfig, robots: Sequence[str],
     # |U_i(f)| and |V^end_i(f)| of every candidate at once (exact integer counts)
     width = max(len(r) for r in pose_rows)
     rows_arr = np.array([r + [r[-1]] * (width - len(r)) for r in pose_rows], dtype=np.int64)
-    unions = np.asarray(vs.member[rows_arr].any(axis=1))
-    n_unk = unions @ vs.weight
-    n_end = vs.member[rows_arr[:, 0]] @ vs.weight
+    # exact integer counts from the pose sets as weighted bit rows (``pack_weighted``): a
+    # bool-matrix product went through a float copy and BLAS, slow on a busy machine
+    bits, classes = pack_weighted(vs.member, vs.weight)
+    n_unk = weighted_popcount(np.bitwise_or.reduce(bits[rows_arr], axis=1), classes)
+    n_end = weighted_popcount(bits[rows_arr[:, 0]], classes)
     seen_flat = occ.seen_by.reshape(-1)
     nodes = {r.id: latest_node_pose(state, r.id) for r in ordered}
     w = occ.shape[1]
@@ -364,17 +374,22 @@ def build_context(state: MissionState, cfg: PolicyConfig, robots: Sequence[str],
     # one string-pulling memo per robot: its candidates' paths are one shortest-path tree
     trees: dict[str, dict[tuple[int, int], int]] = {}
 
+    # waypoints computed ahead for candidates sure to be finished (see the top-K below)
+    ready: dict[int, tuple[tuple[float, float], ...]] = {}
+
     def finisher(i: int) -> Callable[[Candidate], tuple[tuple[tuple[float, float], ...], int, float, np.ndarray, np.ndarray]]:
         def finish(c: Candidate) -> tuple[tuple[tuple[float, float], ...], int, float, np.ndarray, np.ndarray]:
             robot = pending[i][0]
-            wps = path_waypoints(occ, trav, flat_to_cells(c.path, w), tree=trees.setdefault(robot.id, {}))
+            wps = ready.pop(i, None)
+            if wps is None:
+                wps = path_waypoints(occ, trav, flat_to_cells(c.path, w), tree=trees.setdefault(robot.id, {}))
             A = action_count([(robot.pose.x, robot.pose.y), *wps], robot.pose.yaw)
             P = sc.w_u * c.G / sc.scale_gain_cells + e_best[i] - sc.w_a * A / sc.scale_actions - sc.w_h * c.R / sc.scale_reuse
-            return wps, A, P, vs.cells(unions[i]), vs.cells(vs.member[rows_arr[i, 0]])
+            return wps, A, P, vs.cells(vs.member[rows_arr[i]].any(axis=0)), vs.cells(vs.member[rows_arr[i, 0]])
 
         return finish
 
-    by_robot: dict[str, list[tuple[float, int, Candidate]]] = {r.id: [] for r in ordered}
+    by_robot: dict[str, list[tuple[float, int, Candidate, int]]] = {r.id: [] for r in ordered}
     for i, (robot, f, full, length) in enumerate(pending):
         G = float(n_unk[i]) + sc.eta * float(n_end[i])
         team = np.uint8(0xFF ^ (1 << (robot.index % 8)))
@@ -394,12 +409,20 @@ def build_context(state: MissionState, cfg: PolicyConfig, robots: Sequence[str],
         # A >= the forward steps of the straight line robot -> goal (the path is no shorter)
         a_lb = max(0, math.ceil(math.hypot(f.xy[0] - robot.pose.x, f.xy[1] - robot.pose.y) / 0.25 - 1e-6)) if sc.w_a >= 0.0 else 0
         bound = sc.w_u * G / sc.scale_gain_cells + best_e - sc.w_a * a_lb / sc.scale_actions - sc.w_h * R / sc.scale_reuse
-        by_robot[robot.id].append((bound, f.id, cand))
-    for rid, entries in by_robot.items():
+        by_robot[robot.id].append((bound, f.id, cand, i))
+    for entries in by_robot.values():
         entries.sort(key=lambda e: (-e[0], e[1]))
+    # The first K entries of each robot by bound always enter its top-K below (every
+    # entry does when w_a < 0), which finishes them: their paths are string-pulled here
+    # in one batch (``paths_waypoints``, the same waypoints as one by one).
+    sure = [e[3] for entries in by_robot.values() for e in (entries if sc.w_a < 0.0 else entries[: sc.K])]
+    for i, wps in zip(sure, paths_waypoints(occ, trav, [flat_to_cells(pending[i][2], w) for i in sure],
+                                            trees=[trees.setdefault(pending[i][0].id, {}) for i in sure]), strict=True):
+        ready[i] = wps
+    for rid, entries in by_robot.items():
         top: list[Candidate] = []
         rest: list[Candidate] = []
-        for bound, _fid, cand in entries:
+        for bound, _fid, cand, _i in entries:
             if sc.w_a >= 0.0 and len(top) >= sc.K:
                 kth = top[sc.K - 1]
                 if bound + 1e-9 < kth.P:

@@ -90,6 +90,44 @@ class VisSets:
         return self.universe[np.flatnonzero(mask)]
 
 
+#: ``(weight, first word, end word)`` of each weight class of ``pack_weighted``'s rows
+WordClasses = tuple[tuple[int, int, int], ...]
+
+
+def pack_weighted(member: np.ndarray, weight: np.ndarray) -> tuple[np.ndarray, WordClasses]:
+    """The rows of ``member`` (bool, (n, U)) as packed uint64 bits, and their word classes.
+
+    Column ``u`` weighs ``weight[u]`` (a non-negative integer: map cells). Columns are
+    grouped by weight, each group starting on a word boundary, so that every word holds
+    columns of one weight and the weighted size of a row, or of an OR of rows, is
+    ``sum over classes of weight x popcount`` (``weighted_popcount``): exact integers, the
+    same as the weighted sum of the bool row, on a few bits per column.
+    """
+    w = np.asarray(weight).reshape(-1).astype(np.int64)
+    col = np.zeros(w.size, dtype=np.int64)
+    classes: list[tuple[int, int, int]] = []
+    word = 0
+    for v in np.unique(w).tolist():
+        at = np.flatnonzero(w == v)
+        col[at] = word * 64 + np.arange(at.size)
+        n = (at.size + 63) // 64
+        if v > 0:
+            classes.append((int(v), word, word + n))
+        word += n
+    out = np.zeros((member.shape[0], max(1, word) * 64), dtype=bool)
+    out[:, col] = member
+    return np.packbits(out, axis=1, bitorder="little").view(np.uint64), tuple(classes)
+
+
+def weighted_popcount(words: np.ndarray, classes: WordClasses) -> np.ndarray:
+    """Weighted number of set bits per row of ``words`` (see ``pack_weighted``), as float64."""
+    counts = np.bitwise_count(words)
+    total = np.zeros(words.shape[:-1], dtype=np.int64)
+    for v, a, b in classes:
+        total += v * counts[..., a:b].sum(axis=-1, dtype=np.int64)
+    return total.astype(np.float64)
+
+
 def visibility(vis: VisGrid, poses: np.ndarray, hfov_deg: float, range_m: float) -> VisSets:
     """``Vis(xi) ∩ X_unk`` per pose (x, y, yaw), as ``VisSets`` (see ``visible_sets``)."""
     poses = np.asarray(poses, dtype=np.float64).reshape(-1, 3)

@@ -17,12 +17,18 @@ import pytest
 
 from engine.policies.planning import (
     MOVES,
+    _move_masks,
     astar,
     distance_field,
     extract_path,
+    path_waypoints,
+    paths_waypoints,
+    search_grid,
     smooth_path,
+    smooth_paths,
     snap_to_traversable,
 )
+from engine.reducers.state import FREE, OCCUPIED, OccupancyMap, frozen_array
 
 RES = 0.075
 
@@ -143,6 +149,62 @@ def test_astar_matches_reference_on_an_open_grid_with_a_partial_box() -> None:
     trav[10:20, 14] = False
     for start, goal in [((6, 4), (24, 26)), ((2, 2), (20, 20)), ((15, 10), (15, 20)), ((24, 3), (5, 26))]:
         assert astar(trav, start, goal, RES) == reference_astar(trav, start, goal, RES)
+
+
+@pytest.mark.parametrize("seed", range(25))
+def test_astar_on_a_grid_with_cells_taken_out_matches_reference(seed: int) -> None:
+    # detour's grids: the cached grid with discs taken out, searched with its SearchGrid
+    rng = np.random.default_rng(500 + seed)
+    h, w = int(rng.integers(10, 50)), int(rng.integers(10, 50))
+    trav0 = random_grid(rng, h, w, float(rng.choice([0.0, 0.05, 0.15])))
+    base = search_grid(trav0)
+    if base is None:
+        return
+    for _ in range(6):
+        trav = trav0.copy()
+        for _disc in range(int(rng.integers(0, 4))):
+            r, c, k = int(rng.integers(0, h)), int(rng.integers(0, w)), int(rng.integers(0, 4))
+            rr, cc = np.ogrid[:h, :w]
+            trav[(rr - r) ** 2 + (cc - c) ** 2 <= k * k] = False
+        grid = base.without(trav0, trav)
+        r0, r1, c0, c1 = grid.box
+        assert np.array_equal(grid.masks, _move_masks(trav[r0:r1, c0:c1]))
+        free = np.argwhere(trav)
+        if free.size == 0:
+            continue
+        for _q in range(4):
+            start = (int(rng.integers(0, h)), int(rng.integers(0, w)))
+            goal = tuple(int(v) for v in free[int(rng.integers(0, len(free)))])
+            assert astar(trav, start, goal, RES, grid) == reference_astar(trav, start, goal, RES)  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("seed", range(10))
+def test_paths_pulled_together_match_one_by_one(seed: int) -> None:
+    # build_context string-pulls its candidates' paths in one batch (smooth_paths)
+    rng = np.random.default_rng(2000 + seed)
+    h, w = int(rng.integers(20, 70)), int(rng.integers(20, 70))
+    trav = random_grid(rng, h, w, float(rng.choice([0.0, 0.05, 0.1])))
+    free = np.argwhere(trav)
+    if free.size == 0:
+        return
+    paths: list[np.ndarray] = []
+    trees: list[dict[tuple[int, int], int] | None] = []
+    memos: list[dict[tuple[int, int], int]] = [{}, {}]
+    for m in range(2):
+        src = tuple(int(v) for v in free[int(rng.integers(0, len(free)))])
+        _dist, pred = distance_field(trav, src, RES)  # type: ignore[arg-type]
+        for g in free[rng.integers(0, len(free), size=12)]:
+            paths.append(np.array(extract_path(pred, src, (int(g[0]), int(g[1]))), dtype=np.int64).reshape(-1, 2))  # type: ignore[arg-type]
+            trees.append(memos[m] if rng.random() < 0.8 else None)
+    paths.append(np.array([[-1, 0], [0, 0], [0, 1], [1, 2], [2, 2], [3, 3]], dtype=np.int64))  # leaves the grid
+    trees.append(None)
+    want = [reference_smooth(trav, p, RES, 0.5) for p in paths]
+    for _twice in range(2):  # the second time with the memos filled
+        got = smooth_paths(trav, paths, RES, 0.5, trees)
+        assert all(np.array_equal(g, x) for g, x in zip(got, want, strict=True))
+    grid = np.where(trav, FREE, OCCUPIED).astype(np.int8)
+    occ = OccupancyMap(0.0, 0.0, RES, frozen_array(grid), frozen_array(np.zeros(grid.shape, dtype=np.uint8)))
+    assert paths_waypoints(occ, trav, paths) == [path_waypoints(occ, trav, p) for p in paths]
 
 
 @pytest.mark.parametrize("seed", range(25))
