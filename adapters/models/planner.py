@@ -119,7 +119,7 @@ class StandInPlanner:
 def best_assignment(robots: list[str], scores: np.ndarray) -> list[dict[str, Any]]:
     """Distinct frontiers maximizing the summed score (Hungarian); each robot its own best
     where there are fewer frontiers than robots; unreachable pairs never."""
-    from engine.policies.lsap import linear_sum_assignment
+    from engine.lsap import linear_sum_assignment
 
     n_r, n_f = scores.shape
     reach = np.isfinite(scores)

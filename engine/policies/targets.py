@@ -15,7 +15,7 @@ the target (its distance to the target's own footprint at most ``SUCCESS_M`` les
 cells and ``success_margin_m`` for the localization error, what ``arrivals`` accepts) whenever one is reachable, on the ``clearance_m`` grid
 or else on the ``clearance_min_m`` one; when none is, the pose nearest the target (to
 the cell), then the cheapest (:func:`_choose`). The Hungarian algorithm
-(``engine.policies.lsap``: scipy's ``linear_sum_assignment``, exactly) minimizes the total cost over reachable
+(``engine.lsap``: scipy's ``linear_sum_assignment``, exactly) minimizes the total cost over reachable
 pairs, for tasks with status ``verified`` and robots not already holding a target. An unreachable target gets no robot this time; the task
 stays ``verified`` and the team keeps exploring, so the next call tries again on the
 grown map. A task closes (``arrivals``) when its robot is within ``arrive_m`` of the
@@ -51,9 +51,9 @@ import numpy as np
 
 from engine.events.base import Pose
 from engine.events.types import CommandIssued, TargetAssigned, TaskClosed, Waypoint
+from engine.lsap import linear_sum_assignment
 from engine.policies.base import observed_box
 from engine.policies.config import PolicyConfig, TargetConfig
-from engine.policies.lsap import linear_sum_assignment
 from engine.policies.planning import PlanCache, traversable
 from engine.policies.raster import distance_to_zero
 from engine.reducers.association import surface_bounds

@@ -9,7 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.optimize import linear_sum_assignment as scipy_lsap
 
-from engine.policies.lsap import linear_sum_assignment
+from engine.lsap import linear_sum_assignment
 from engine.policies.targets import UNREACHABLE
 
 

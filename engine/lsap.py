@@ -8,7 +8,7 @@ scipy uses: the shortest augmenting path method in the form of Crouse (DF Crouse
 implementing 2D rectangular assignment algorithms", IEEE Trans. Aerospace and
 Electronic Systems 52(4), 2016, pp. 1685-1686), with the same order of operations and
 the same tie-breaking, so it returns exactly scipy's assignment, ties included
-(``tests/policies/test_lsap.py`` checks that against scipy). Like scipy's, it solves the
+(``tests/core/test_lsap.py`` checks that against scipy). Like scipy's, it solves the
 matrix as given: shifting it to non-negative entries first would round some entries and
 break some ties the other way.
 
