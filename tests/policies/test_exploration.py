@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import math
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -101,14 +100,13 @@ def test_same_state_same_plan(x0: float, y0: float, y1: float) -> None:
     assert a == b
 
 
-def test_latency_four_robots_on_a_20m_map() -> None:
+def test_four_robots_on_a_20m_map_get_four_goals_and_the_same_plan_again() -> None:
+    # (its latency is benchmarks/planning.py's figure, not a timed test)
     sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "benchmarks"))
     from planning import explored_state
 
     s = explored_state(0, 4)
     ids = [r.id for r in s.robots]
-    plan_exploration(s, PolicyConfig(), ids)
-    t0 = time.perf_counter()
+    first = plan_exploration(s, PolicyConfig(), ids)
     plan = plan_exploration(s, PolicyConfig(), ids)
-    assert time.perf_counter() - t0 < 0.5  # generous: CI machines vary; the benchmark reports p99
-    assert len(plan.assignments) == 4
+    assert len(plan.assignments) == 4 and plan == first
