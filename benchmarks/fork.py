@@ -81,23 +81,14 @@ def fork_once(log: Path, tick: int, out: Path, env: dict[str, str]) -> dict[str,
 
 
 def import_s(log: Path, tick: int, out: Path, env: dict[str, str]) -> float:
-    """Seconds of module imports in one fork at ``tick`` (``python -X importtime``: the sum of
-    the top-level imports' cumulative times, less a bare interpreter's): the floor under
+    """Seconds of module imports in one fork at ``tick`` (``python -X importtime``, counted as
+    ``startup.py`` counts them, less a bare interpreter's): the floor under
     ``first_decision_s`` that no fork start can lower."""
+    from startup import top_level_import_s  # benchmarks/, this script's directory
 
-    def total(args: list[str]) -> int:
-        p = subprocess.run([sys.executable, "-X", "importtime", *args], env=env, capture_output=True, text=True, cwd=ROOT)
-        us = 0
-        for line in p.stderr.splitlines():
-            if line.startswith("import time:") and "cumulative" not in line:
-                _self, cumulative, name = line[len("import time:"):].split("|", 2)
-                if name.startswith(" ") and not name.startswith("  "):
-                    us += int(cumulative)
-        return us
-
-    bare = total(["-c", "pass"])
-    cmd = total([str(ENTRY), "whatif", str(log), "--from-tick", str(tick), "--ticks", "1", "--out", str(out), "--json"])
-    return round((cmd - bare) / 1e6, 3)
+    bare = top_level_import_s(["-c", "pass"], env)
+    cmd = top_level_import_s([str(ENTRY), "whatif", str(log), "--from-tick", str(tick), "--ticks", "1", "--out", str(out), "--json"], env)
+    return round(cmd - bare, 3)
 
 
 def in_process(log: Path, tick: int, out: Path) -> float:

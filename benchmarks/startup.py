@@ -41,9 +41,11 @@ atexit.register(shutil.rmtree, _PYC, True)
 ENV = {**{k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}, "PYTHONPYCACHEPREFIX": _PYC}
 
 
-def _top_level_import_s(args: list[str]) -> float:
-    """Seconds of module imports in one run of ``python -X importtime ARGS`` (top-level cumulative sum)."""
-    p = subprocess.run([sys.executable, "-X", "importtime", *args], capture_output=True, text=True, cwd=ROOT, timeout=120, env=ENV)
+def top_level_import_s(args: list[str], env: dict[str, str] | None = None) -> float:
+    """Seconds of module imports in one run of ``python -X importtime ARGS`` (top-level cumulative sum;
+    ``env``: the interpreter's environment, by default this benchmark's own bytecode cache)."""
+    p = subprocess.run([sys.executable, "-X", "importtime", *args], capture_output=True, text=True, cwd=ROOT, timeout=120,
+                       env=ENV if env is None else env)
     total_us = 0
     for line in p.stderr.splitlines():
         if not line.startswith("import time:") or "cumulative" in line:
@@ -66,7 +68,7 @@ def _wall_s(args: list[str]) -> float:
 def measure(args: list[str], samples: int, bare_import_s: float) -> dict[str, object]:
     _wall_s(args)  # warm-up
     walls = [_wall_s(args) for _ in range(samples)]
-    imports = [max(0.0, _top_level_import_s(args) - bare_import_s) for _ in range(samples)]
+    imports = [max(0.0, top_level_import_s(args) - bare_import_s) for _ in range(samples)]
     return {
         "command": " ".join(["corelnav", *args[1:]]).replace(str(ROOT) + "/", ""),
         "samples": samples,
@@ -81,7 +83,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--samples", type=int, default=10)
     args = ap.parse_args()
-    bare = statistics.median(_top_level_import_s(["-c", "pass"]) for _ in range(args.samples))
+    bare = statistics.median(top_level_import_s(["-c", "pass"]) for _ in range(args.samples))
     bare_wall = statistics.median(_wall_s(["-c", "pass"]) for _ in range(args.samples))
     out = {
         "cores": os.cpu_count(),

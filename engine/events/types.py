@@ -494,7 +494,6 @@ AnyEvent = Annotated[
 ]
 
 
-
 @functools.cache
 def event_adapter() -> TypeAdapter[Any]:
     """The discriminated union of every event type, built when first asked for: building
