@@ -34,7 +34,7 @@ zlib-compressed, read with ``numpy.frombuffer``), shared by every snapshot that 
 so the point caches of instances not seen since the last snapshot are stored once.
 Nothing in it can execute code when loaded. Before use it is verified: the key must be
 the one computed from *this* log's bytes and *this* code, the MAC (HMAC-SHA256 under a
-secret only this user can read, ``~/.cache/corelnav/snapshot.key``, mode 0600) over the
+secret only this user can read, ``engine.usercache.secret``, mode 0600) over the
 manifest's bytes must match, so a file planted or altered by anyone else is refused, and
 every array must hash to its name. (The decoded state is not hashed again on load, which
 would cost a tenth of a second a fork: the MAC and the array hashes already say it is
@@ -49,9 +49,6 @@ import hashlib
 import hmac
 import json
 import logging
-import os
-import secrets
-import tempfile
 import zlib
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
@@ -61,6 +58,7 @@ from typing import Any
 
 import numpy as np
 
+from engine import usercache
 from engine.events.base import Event
 from engine.events.rawlog import RawLog
 from engine.events.types import EVENT_BY_NAME, MissionEnded, ModelResponded
@@ -76,8 +74,6 @@ FORMAT = 3
 EXT = ".json"
 OBJECTS = "objects"
 OBJECT_EXT = ".z"
-#: the MAC secret's location (override with CORELNAV_SNAPSHOT_KEY for tests and shared setups)
-KEY_ENV = "CORELNAV_SNAPSHOT_KEY"
 #: ticks between snapshots: a fork folds (and re-simulates) at most ``DEFAULT_EVERY - 1`` ticks
 DEFAULT_EVERY = 10
 SUFFIX = ".snap"
@@ -151,54 +147,6 @@ class SnapshotRefused(ValueError):
     """A snapshot file that failed verification (says why)."""
 
 
-def _secret_path() -> Path:
-    env = os.environ.get(KEY_ENV)
-    if env:
-        return Path(env)
-    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
-    return Path(base) / "corelnav" / "snapshot.key"
-
-
-def _secret() -> bytes | None:
-    """This user's MAC secret (created on first use, mode 0600); None if it cannot be had."""
-    path = _secret_path()
-    try:
-        data = path.read_bytes()
-        if len(data) >= 32:
-            return data
-    except OSError:
-        pass
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
-        with os.fdopen(fd, "wb") as f:
-            f.write(secrets.token_bytes(32))
-        return path.read_bytes()
-    except FileExistsError:
-        try:
-            return path.read_bytes()
-        except OSError:
-            return None
-    except OSError:
-        return None
-
-
-def _mac(secret: bytes, body: bytes) -> bytes:
-    """HMAC-SHA256 (hex) of a manifest's bytes: the first line of its file."""
-    return hmac.new(secret, body, hashlib.sha256).hexdigest().encode()
-
-
-def _write_atomic(path: Path, data: bytes) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 @dataclass(frozen=True)
 class _Entry:
     tick: int
@@ -223,7 +171,7 @@ class SnapshotStore:
 
         A cache that cannot be written is skipped (False), never an error: the run goes on.
         """
-        secret = _secret()
+        secret = usercache.secret()
         if secret is None:
             return False
         try:
@@ -249,7 +197,7 @@ class SnapshotStore:
         }
         try:
             body = json.dumps(manifest, sort_keys=True, separators=(",", ":")).encode()
-            text = _mac(secret, body) + b"\n" + body
+            text = usercache.mac(secret, body) + b"\n" + body
             objects = self.dir / OBJECTS
             objects.mkdir(parents=True, exist_ok=True)
             for a, aid in zip(arrays, ids, strict=True):
@@ -258,9 +206,9 @@ class SnapshotStore:
                 path = objects / f"{aid}{OBJECT_EXT}"
                 if not path.exists():  # content-addressed: the same array is stored once
                     data = np.ascontiguousarray(a, dtype=a.dtype.newbyteorder("<")).tobytes()
-                    _write_atomic(path, zlib.compress(data, 1))
+                    usercache.write_atomic(path, zlib.compress(data, 1))
                 self._stored.add(aid)
-            _write_atomic(self.dir / f"{snap.tick:06d}-{snap.n}-{key}{EXT}", text)
+            usercache.write_atomic(self.dir / f"{snap.tick:06d}-{snap.n}-{key}{EXT}", text)
         except (OSError, TypeError, ValueError) as e:
             log.warning("snapshot not written: %s", e)
             return False
@@ -341,14 +289,14 @@ class SnapshotStore:
 
     def _manifest(self, path: Path, key: str, n: int) -> dict[str, Any]:
         """The manifest in ``path`` if its format, key and MAC verify (else ``SnapshotRefused``)."""
-        secret = _secret()
+        secret = usercache.secret()
         if secret is None:
             raise SnapshotRefused("no snapshot secret available")
         try:
             mac, _, body = path.read_bytes().partition(b"\n")
         except OSError as e:
             raise SnapshotRefused(f"unreadable ({type(e).__name__})") from None
-        if not hmac.compare_digest(mac, _mac(secret, body)):
+        if not hmac.compare_digest(mac, usercache.mac(secret, body)):
             raise SnapshotRefused("its MAC does not verify (not written by this user's corelnav, or altered)")
         try:
             manifest = json.loads(body)
