@@ -10,6 +10,12 @@ warm) of the installed ``corelnav`` entry point in a fresh interpreter:
   of the top-level imports' cumulative times), less what a bare ``python -c pass`` imports
   (the interpreter's own start-up: ``site``, ``encodings``). Aim: <= 0.3 s (issue 12).
 
+``inspect`` is measured twice: ``inspect_first`` with the user's summary cache emptied
+before every run (a log this code never summarized: every frame decoded, numpy, pydantic,
+OpenCV and mcap imported), and ``inspect_again`` with it kept (``corelnav.summary_cache``:
+the summary of an intact log is found by the SHA-256 of its bytes). The timed processes
+use a cache directory of their own (``CORELNAV_CACHE_DIR``), never the user's.
+
 The log is the golden ``relational-4-no-crossnode`` log (0.4 MB, 200 ticks). Prints its
 figures as JSON last, with the machine's core count and the sample counts. The timed
 processes cache bytecode (``PYTHONPYCACHEPREFIX``, a temporary folder) even where the
@@ -28,6 +34,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -38,7 +45,11 @@ ENTRY = Path(sys.executable).parent / "corelnav"
 #: for the run of the benchmark, so no import is timed compiling source
 _PYC = tempfile.mkdtemp(prefix="corelnav-startup-pyc-")
 atexit.register(shutil.rmtree, _PYC, True)
-ENV = {**{k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}, "PYTHONPYCACHEPREFIX": _PYC}
+#: the timed processes' corelnav cache (summaries), emptied where a run must find none
+_CACHE = tempfile.mkdtemp(prefix="corelnav-startup-cache-")
+atexit.register(shutil.rmtree, _CACHE, True)
+ENV = {**{k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}, "PYTHONPYCACHEPREFIX": _PYC,
+       "CORELNAV_CACHE_DIR": _CACHE}
 
 
 def top_level_import_s(args: list[str], env: dict[str, str] | None = None) -> float:
@@ -65,17 +76,32 @@ def _wall_s(args: list[str]) -> float:
     return dt
 
 
-def measure(args: list[str], samples: int, bare_import_s: float) -> dict[str, object]:
+def _no_summaries() -> None:
+    shutil.rmtree(Path(_CACHE) / "summaries", ignore_errors=True)
+
+
+def measure(args: list[str], samples: int, bare_import_s: float, before: Callable[[], None] = lambda: None) -> dict[str, object]:
+    """``samples`` wall times and import times of ``python ARGS``; ``before``: run before each run."""
+    before()
     _wall_s(args)  # warm-up
-    walls = [_wall_s(args) for _ in range(samples)]
-    imports = [max(0.0, top_level_import_s(args) - bare_import_s) for _ in range(samples)]
+
+    def wall() -> float:
+        before()
+        return _wall_s(args)
+
+    def imports() -> float:
+        before()
+        return max(0.0, top_level_import_s(args) - bare_import_s)
+
+    walls = [wall() for _ in range(samples)]
+    imports_s = [imports() for _ in range(samples)]
     return {
         "command": " ".join(["corelnav", *args[1:]]).replace(str(ROOT) + "/", ""),
         "samples": samples,
         "wall_s_p50": round(statistics.median(walls), 3),
         "wall_s_min": round(min(walls), 3),
-        "import_s_p50": round(statistics.median(imports), 3),
-        "import_s_max": round(max(imports), 3),
+        "import_s_p50": round(statistics.median(imports_s), 3),
+        "import_s_max": round(max(imports_s), 3),
     }
 
 
@@ -89,7 +115,8 @@ def main() -> None:
         "cores": os.cpu_count(),
         "bare_python": {"wall_s_p50": round(bare_wall, 3), "import_s_p50": round(bare, 3)},
         "help": measure([str(ENTRY), "--help"], args.samples, bare),
-        "inspect": measure([str(ENTRY), "inspect", str(LOG)], args.samples, bare),
+        "inspect_first": measure([str(ENTRY), "inspect", str(LOG)], args.samples, bare, before=_no_summaries),
+        "inspect_again": measure([str(ENTRY), "inspect", str(LOG)], args.samples, bare),
         "aim_import_s": 0.3,
     }
     print(json.dumps(out, sort_keys=True))

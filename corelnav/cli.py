@@ -393,7 +393,18 @@ def log_summary(path: str, instances: bool = False, rescore: bool = False) -> di
               help="Score a simulated run with this version's scorer, not the score recorded when it ended.")
 def inspect(log: str, as_json: bool, timeline: bool, rescore: bool) -> None:
     """Summarize LOG: events, ticks, digest, outcome, truncation."""
-    info = log_summary(log, instances=timeline, rescore=rescore)
+    from corelnav import summary_cache
+
+    # an intact log inspected before by this code is summarized from the user's cache,
+    # keyed by the file's bytes: nothing decoded, numpy and pydantic never imported
+    key = summary_cache.key_of(log, timeline=timeline, rescore=rescore)
+    cached = summary_cache.load(key) if key is not None else None
+    if cached is not None:
+        info = {**cached, "log": log}
+    else:
+        info = log_summary(log, instances=timeline, rescore=rescore)
+        if key is not None:
+            summary_cache.store(key, info)
     if as_json:
         click.echo(json.dumps(info, sort_keys=True, default=str))
         return
