@@ -8,8 +8,8 @@ triage session, from scripts); a summary is a pure function of the log's bytes a
 this code, so it is cached under a key made of both (issue 12: ``inspect`` start-up):
 
 * the SHA-256 of the log file's bytes (a log whose bytes differ in any way misses),
-* a fingerprint of this installation's source: every ``.py`` file of ``engine``,
-  ``adapters`` and ``corelnav``, with the project's version (any edit misses),
+* this installation's source fingerprint (``corelnav.fingerprint``: every ``.py`` file
+  of ``engine``, ``adapters`` and ``corelnav``, with the project's version; any edit misses),
 * the options that change what a summary holds (``--timeline``, ``--rescore``).
 
 Where and trust: ``summaries/KEY.json`` in this user's cache directory
@@ -35,40 +35,16 @@ import hashlib
 import hmac
 import json
 import os
-from functools import cache
 from pathlib import Path
 from typing import Any
 
+from corelnav.fingerprint import source_fingerprint
 from engine import usercache
 
 #: bump when the stored layout changes
 FORMAT = 1
 SUBDIR = "summaries"
 MAX_ENTRIES = 256
-_PACKAGES = ("engine", "adapters", "corelnav")
-
-
-@cache
-def code_fingerprint() -> str:
-    """SHA-256 of this installation's source (paths and bytes of every ``.py`` file of the three
-    packages) and of its version (the source tree's ``pyproject.toml``, or the installed
-    distribution's ``dist-info`` name). Computed once per process, in ~10 ms."""
-    root = Path(__file__).resolve().parents[1]
-    h = hashlib.sha256(f"corelnav-summary/{FORMAT}".encode())
-    for package in _PACKAGES:
-        files: list[str] = []
-        for folder, dirs, names in os.walk(root / package):
-            dirs[:] = sorted(d for d in dirs if d != "__pycache__")
-            files.extend(os.path.join(folder, n) for n in names if n.endswith(".py"))
-        for f in sorted(files):
-            h.update(os.path.relpath(f, root).encode() + b"\0")
-            with open(f, "rb") as src:
-                h.update(src.read())
-    pyproject = root / "pyproject.toml"
-    if pyproject.is_file():
-        h.update(pyproject.read_bytes())
-    h.update(",".join(sorted(n for n in os.listdir(root) if n.startswith("corelnav-") and n.endswith(".dist-info"))).encode())
-    return h.hexdigest()
 
 
 def key_of(log: str | Path, *, timeline: bool, rescore: bool) -> str | None:
@@ -82,7 +58,7 @@ def key_of(log: str | Path, *, timeline: bool, rescore: bool) -> str | None:
     except OSError:
         return None
     options = f"timeline={int(timeline)},rescore={int(rescore)}"
-    return hashlib.sha256(f"{code_fingerprint()}:{options}:{h.hexdigest()}".encode()).hexdigest()
+    return hashlib.sha256(f"corelnav-summary/{FORMAT}:{source_fingerprint()}:{options}:{h.hexdigest()}".encode()).hexdigest()
 
 
 def _dir() -> Path:

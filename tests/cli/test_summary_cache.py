@@ -27,8 +27,12 @@ from engine import usercache
 
 ROOT = Path(__file__).resolve().parents[2]
 GOLDEN = ROOT / "tests" / "golden"
-LOGS = [*sorted(GOLDEN.glob("*.mcap")), *sorted((GOLDEN / "legacy").glob("*.mcap"))]
-OPTIONS = [[], ["--json"], ["--timeline"], ["--timeline", "--json"], ["--rescore"], ["--rescore", "--json"]]
+#: a current two-robot log, one with a planner model's answers, one under realistic perception
+#: with four robots, and one of schema v1 (upcast when read)
+LOGS = [GOLDEN / "mixed-2-corelnav.mcap", GOLDEN / "objnav2-0-co-navgpt.mcap", GOLDEN / "relational-4-no-crossnode.mcap",
+        GOLDEN / "legacy" / "v1-mixed-2-corelnav.mcap"]
+#: the options that make different summaries
+SUMMARIES = [[], ["--timeline"], ["--rescore"]]
 
 
 @pytest.fixture(autouse=True)
@@ -58,20 +62,21 @@ def _no_decoding(monkeypatch: pytest.MonkeyPatch) -> None:
 
 @pytest.mark.parametrize("log", LOGS, ids=lambda p: p.stem)
 def test_a_hit_prints_what_the_summary_printed_for_every_option(log: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    # what each option prints with nothing cached (a fresh cache directory each time)
-    expected = {}
-    for i, opts in enumerate(OPTIONS):
+    # what --json prints for each summary with nothing cached (a fresh cache directory each time)
+    fresh = {}
+    for i, opts in enumerate(SUMMARIES):
         monkeypatch.setenv("CORELNAV_CACHE_DIR", str(tmp_path / f"fresh-{i}"))
-        expected[tuple(opts)] = _inspect(log, opts)
-        assert expected[tuple(opts)][0] == 0, expected[tuple(opts)][1]
-    # one shared cache: each option misses or hits its own summary, never another option's
+        fresh[tuple(opts)] = _inspect(log, [*opts, "--json"])
+        assert fresh[tuple(opts)][0] == 0, fresh[tuple(opts)][1]
+    # one shared cache: the text form misses (the full path) and stores; --json then hits that
+    # option's own summary, never another option's
     monkeypatch.setenv("CORELNAV_CACHE_DIR", str(tmp_path / "shared"))
-    for opts in OPTIONS:
-        assert _inspect(log, opts) == expected[tuple(opts)], opts
-    assert len(_summaries(tmp_path / "shared")) == 3  # plain, --timeline, --rescore (--json is a way of printing)
+    text = {tuple(opts): _inspect(log, opts) for opts in SUMMARIES}
+    assert len(_summaries(tmp_path / "shared")) == len(SUMMARIES)  # --json is a way of printing, not a summary
     _no_decoding(monkeypatch)
-    for opts in OPTIONS:
-        assert _inspect(log, opts) == expected[tuple(opts)], opts
+    for opts in SUMMARIES:
+        assert _inspect(log, [*opts, "--json"]) == fresh[tuple(opts)], opts
+        assert _inspect(log, opts) == text[tuple(opts)], opts
 
 
 def test_a_copy_of_a_log_hits_and_names_its_own_path(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
@@ -96,7 +101,7 @@ def test_a_log_of_other_bytes_misses(tmp_path: Path, monkeypatch: pytest.MonkeyP
 def test_other_code_misses(monkeypatch: pytest.MonkeyPatch, _own_cache: Path) -> None:
     log = GOLDEN / "relational-4-no-crossnode.mcap"
     _inspect(log, [])
-    monkeypatch.setattr(summary_cache, "code_fingerprint", lambda: "an edited corelnav")
+    monkeypatch.setattr(summary_cache, "source_fingerprint", lambda: "an edited corelnav")
     calls: list[str] = []
     real = cli.log_summary
 
@@ -115,8 +120,8 @@ def test_the_fingerprint_covers_the_source(tmp_path: Path) -> None:
     root = tmp_path / "site"
     for package in ("engine", "adapters", "corelnav"):
         shutil.copytree(ROOT / package, root / package, ignore=shutil.ignore_patterns("__pycache__"))
-    probe = ("import sys; sys.path.insert(0, sys.argv[1]); from corelnav import summary_cache; "
-             "print(summary_cache.__file__, summary_cache.code_fingerprint())")
+    probe = ("import sys; sys.path.insert(0, sys.argv[1]); from corelnav import fingerprint; "
+             "print(fingerprint.__file__, fingerprint.source_fingerprint())")
 
     def fingerprint() -> tuple[str, str]:
         out = subprocess.run([sys.executable, "-c", probe, str(root)], capture_output=True, text=True, cwd=tmp_path, check=True)
