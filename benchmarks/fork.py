@@ -14,7 +14,12 @@ process ``--samples`` times (after one warm-up) and reports, median over the sam
 * ``in_process_s``      ``engine.whatif.whatif`` called again in this process (imports and
                         caches warm: a session that scrubs a timeline), to the first decision;
 * ``import_s``          the module imports of one such fork (``python -X importtime``, less a
-                        bare interpreter's): the part of ``first_decision_s`` no fork start lowers.
+                        bare interpreter's): the part of ``first_decision_s`` no fork start lowers;
+* ``resident_first_decision_s``  the same command handed to a ``corelnav serve`` started by this
+                        benchmark (``corelnav/resident.py``; its own socket): launch of the
+                        ``corelnav whatif`` process to the first decision, which the server makes.
+                        The fresh-process figures above set ``CORELNAV_NO_SERVE``, so a server the
+                        user runs never answers them.
 
 Also the cost of writing snapshots during ``run`` (the run's wall time with and without
 them, ``--no-overhead`` skips the second run) and their size on disk. Python may not
@@ -46,9 +51,25 @@ ENTRY = Path(sys.executable).parent / "corelnav"
 
 
 def _env(cache: Path) -> dict[str, str]:
-    env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONDONTWRITEBYTECODE", "CORELNAV_SERVE_SOCKET")}
     env["PYTHONPYCACHEPREFIX"] = str(cache)
+    env["CORELNAV_NO_SERVE"] = "1"
     return env
+
+
+def _resident_env(env: dict[str, str], sock: Path) -> dict[str, str]:
+    return {**{k: v for k, v in env.items() if k != "CORELNAV_NO_SERVE"}, "CORELNAV_SERVE_SOCKET": str(sock)}
+
+
+def start_server(env: dict[str, str], sock: Path) -> subprocess.Popen[str]:
+    """``corelnav serve`` on ``sock``, returned once it says it is ready."""
+    proc = subprocess.Popen([str(ENTRY), "serve", "--socket", str(sock), "--idle-timeout", "600"], env=_resident_env(env, sock),
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+    assert proc.stderr is not None
+    line = proc.stderr.readline()
+    if "serving whatif on" not in line:
+        raise SystemExit(f"corelnav serve did not start: {line}{proc.stderr.read()[-400:]}")
+    return proc
 
 
 def make_mission(work: Path, seed: int) -> Path:
@@ -151,6 +172,19 @@ def main() -> None:
                       snapshots=len(list(snap.glob("*.json"))), snapshot_mb=round(sum(p.stat().st_size for p in files) / 2**20, 2))
         ticks = args.at if args.at else [t for t in (50, 300) if t < last] + [last]
         per_tick: dict[str, Any] = {}
+        sock = Path(tempfile.mkdtemp(prefix="cn-", dir="/tmp")) / "s.sock"  # AF_UNIX paths are short
+        server = start_server(env, sock)
+        try:
+            resident: dict[str, list[dict[str, Any]]] = {}
+            for k in ticks:
+                fork_once(log, k, work / "warm-r.mcap", _resident_env(env, sock))
+                resident[str(k)] = [fork_once(log, k, work / f"r{k}-{i}.mcap", _resident_env(env, sock)) for i in range(args.samples)]
+                if not all(r["resident"] for r in resident[str(k)]):
+                    raise SystemExit("a fork meant for the server ran in its own process")
+        finally:
+            server.terminate()
+            server.wait(timeout=60)
+            shutil.rmtree(sock.parent, ignore_errors=True)
         for k in ticks:
             fork_once(log, k, work / "warm.mcap", env)  # warm-up: OS file cache, bytecode cache
             rows = [fork_once(log, k, work / f"f{k}-{i}.mcap", env) for i in range(args.samples)]
@@ -164,9 +198,12 @@ def main() -> None:
                 "resimulated_ticks": rows[0]["resimulated_ticks"],
                 "in_process_s": round(statistics.median(in_proc), 3),
                 "import_s": import_s(log, k, work / f"i{k}.mcap", env),
+                "resident_first_decision_s": _median(resident[str(k)], "first_decision_process_s"),
+                "resident_in_command_s": _median(resident[str(k)], "first_decision_s"),
             }
         result["forks"] = per_tick
         result["worst_first_decision_s"] = max(v["first_decision_s"] for v in per_tick.values())
+        result["worst_resident_first_decision_s"] = max(v["resident_first_decision_s"] for v in per_tick.values())
         result["target_s"] = 1.0
     finally:
         shutil.rmtree(work, ignore_errors=True)
@@ -177,7 +214,7 @@ def main() -> None:
     for k, v in result["forks"].items():
         print(f"fork at {k}: first decision {v['first_decision_s']} s after launch ({v['in_command_s']} s in the command, "
               f"fork start {v['fork_start_s']} s from the snapshot at {v['snapshot_tick']}, imports {v['import_s']} s); "
-              f"in process {v['in_process_s']} s")
+              f"in process {v['in_process_s']} s; handed to corelnav serve {v['resident_first_decision_s']} s after launch")
     print(json.dumps(result, sort_keys=True))
 
 

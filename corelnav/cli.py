@@ -686,6 +686,12 @@ def whatif(log: str, from_tick: int, preset: str | None, sets: tuple[str, ...], 
     (--llm-url, $CORELNAV_LLM_URL, ~/.config/corelnav/models.toml), never to one the log names.
     """
     began = time.perf_counter()
+    from corelnav import resident
+
+    root = click.get_current_context().find_root().command
+    handed = resident.hand_over(root.invoked_args) if isinstance(root, Group) else None
+    if handed is not None:  # a `corelnav serve` of this user and this code ran it
+        sys.exit(handed)
     from corelnav.backends import make_adapter
     from corelnav.providers import build_gateway, llm_for_log, llm_roles, models_info, with_llm
     from engine.diff import first_difference, outcome_of
@@ -749,7 +755,8 @@ def whatif(log: str, from_tick: int, preset: str | None, sets: tuple[str, ...], 
         click.echo(json.dumps({"log": out, "digest": result.digest, "parent_digest": parent_digest, "outcome": result.outcome,
                                "parent_outcome": parent_outcome, "first_difference": diff.to_dict() if diff else None,
                                "served_from_log": gateway.served_from_log, "model_calls": gateway.calls,
-                               "timing": {**timing.to_dict(), **first, "total_s": round(time.perf_counter() - began, 4)}},
+                               "timing": {**timing.to_dict(), **first, "total_s": round(time.perf_counter() - began, 4),
+                                          "resident": resident.SERVING}},
                               sort_keys=True, default=str))
         return
     click.echo(f"fork of {log} at tick {from_tick} with policy {policy.preset}: {ended_line(result.reason, result.ticks, result.events)}")
@@ -761,6 +768,29 @@ def whatif(log: str, from_tick: int, preset: str | None, sets: tuple[str, ...], 
                f"first decision {first.get('first_decision_s', 0.0):.2f} s after the command began")
     click.echo(f"log: {out}")
     click.echo(f"digest: {result.digest}")
+
+
+@main.command()
+@click.option("--socket", "socket_file", type=click.Path(dir_okay=False), default=None,
+              help="Unix socket to listen on (else $CORELNAV_SERVE_SOCKET, else serve.sock in ~/.cache/corelnav).")
+@click.option("--idle-timeout", "idle_timeout", type=click.FloatRange(min=0), default=1800.0, show_default=True,
+              help="Exit after this many seconds without a request (0: never).")
+def serve(socket_file: str | None, idle_timeout: float) -> None:
+    """Keep a corelnav loaded to run `whatif` forks: a fork from another shell is handed here.
+
+    The modules and event models a fork needs are loaded once, so a `corelnav whatif` of
+    this user that finds this server (same socket, same corelnav code) reaches its first
+    decision in a fraction of a second; it runs with the client's arguments, working
+    directory and environment, and gives the same fork. Ctrl-C stops the server when idle.
+    """
+    from corelnav import resident
+
+    path = Path(socket_file) if socket_file else resident.socket_path()
+    try:
+        why = resident.serve(path, idle_timeout, note=lambda line: click.echo(f"corelnav serve: {line}", err=True))
+    except resident.ServeError as e:
+        raise UserError(str(e)) from None
+    click.echo(f"corelnav serve: stopped ({why})", err=True)
 
 
 def _decision_types() -> list[str]:

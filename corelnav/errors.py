@@ -180,6 +180,12 @@ class Group(click.Group):
     :class:`Command` s."""
 
     command_class = Command
+    #: the arguments of the latest ``main`` call (``whatif`` hands them to ``corelnav serve``)
+    invoked_args: list[str] = []
+
+    def main(self, args: Any = None, *rest: Any, **kwargs: Any) -> Any:
+        self.invoked_args = [str(a) for a in (sys.argv[1:] if args is None else args)]
+        return super().main(args, *rest, **kwargs)
 
     def invoke(self, ctx: click.Context) -> Any:
         with user_errors(ctx):

@@ -12,20 +12,6 @@ from corelnav.cli import main
 from engine.events.log import log_digest, read_log
 from engine.whatif import fork_info, fork_prefix
 
-TICKS = "45"
-
-
-@pytest.fixture(scope="module")
-def parent(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    d = tmp_path_factory.mktemp("whatif")
-    res = CliRunner().invoke(main, ["episodes", "--suite", "mixed", "--episodes", "1", "--seed", "11", "--embedder", "hash", "--out", str(d)])
-    assert res.exit_code == 0, res.output
-    (mission,) = sorted(d.glob("*.json"))
-    log = d / "parent.mcap"
-    res = CliRunner().invoke(main, ["run", str(mission), "--out", str(log), "--ticks", TICKS])
-    assert res.exit_code == 0, res.output
-    return log
-
 
 def _whatif(parent: Path, out: Path, *args: str) -> dict:
     res = CliRunner().invoke(main, ["whatif", str(parent), "--out", str(out), "--json", *args])
@@ -85,7 +71,7 @@ def test_run_writes_snapshots_every_tenth_tick_and_one_at_the_end(parent: Path) 
 
     raw = read_raw(parent)
     entries = sorted(SnapshotStore(snapshot_dir(parent)).entries(), key=lambda e: e.n)
-    assert [e.tick for e in entries] == [10, 20, 30, 40, int(TICKS) - 1]
+    assert [e.tick for e in entries] == [10, 20, 30, 40, max(e.tick for e in read_log(parent)[0])]  # and the last tick
     assert [e.n for e in entries[:-1]] == [raw_prefix_end(raw, t) for t in (10, 20, 30, 40)]
     assert entries[-1].n == len(raw.messages)  # the whole run's digests: the parent digest without decoding
 
