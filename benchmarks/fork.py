@@ -66,9 +66,11 @@ def start_server(env: dict[str, str], sock: Path) -> subprocess.Popen[str]:
     proc = subprocess.Popen([str(ENTRY), "serve", "--socket", str(sock), "--idle-timeout", "600"], env=_resident_env(env, sock),
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, cwd=ROOT)
     assert proc.stderr is not None
-    line = proc.stderr.readline()
-    if "serving whatif on" not in line:
-        raise SystemExit(f"corelnav serve did not start: {line}{proc.stderr.read()[-400:]}")
+    said = [proc.stderr.readline()]
+    while said[-1] and "serving whatif on" not in said[-1]:  # said once it is ready (a warning may come first)
+        said.append(proc.stderr.readline())
+    if not said[-1]:
+        raise SystemExit(f"corelnav serve did not start: {''.join(said)[-400:]}")
     return proc
 
 

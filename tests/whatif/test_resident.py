@@ -45,8 +45,10 @@ def _env(sock: Path, **extra: str) -> dict[str, str]:
 def _start(sock: Path, *args: str) -> subprocess.Popen[str]:
     proc = subprocess.Popen([str(ENTRY), "serve", *args], env=_env(sock), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     assert proc.stderr is not None
-    line = proc.stderr.readline()  # "serving whatif on ..." once it is ready
-    assert "serving whatif on" in line, line + proc.stderr.read()
+    said = []
+    while not said or "serving whatif on" not in said[-1]:  # said once it is ready (a warning may come first)
+        said.append(proc.stderr.readline())
+        assert said[-1], "".join(said)  # it exited without saying so
     return proc
 
 
