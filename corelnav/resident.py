@@ -87,7 +87,7 @@ def _receive(stream: io.BufferedReader) -> dict[str, Any] | None:
 def hand_over(argv: list[str]) -> int | None:
     """Run ``corelnav ARGV`` in a server of this user that runs this code; its exit code, or
     None where there is none (then the caller runs the command itself)."""
-    if SERVING or os.environ.get(NO_SERVE_ENV):
+    if SERVING or os.environ.get(NO_SERVE_ENV) or not hasattr(socket, "SO_PEERCRED"):
         return None
     path = socket_path()
     if not path.exists():
@@ -150,6 +150,8 @@ def preload() -> None:
 
 
 def _listen(path: Path) -> socket.socket:
+    if not hasattr(socket, "SO_PEERCRED"):
+        raise ServeError("corelnav serve needs Linux (SO_PEERCRED: it checks that a client is this user)")
     if path.exists():
         probe = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
         try:
