@@ -63,15 +63,9 @@ def _resident_env(env: dict[str, str], sock: Path) -> dict[str, str]:
 
 def start_server(env: dict[str, str], sock: Path) -> subprocess.Popen[str]:
     """``corelnav serve`` on ``sock``, returned once it says it is ready."""
-    proc = subprocess.Popen([str(ENTRY), "serve", "--socket", str(sock), "--idle-timeout", "600"], env=_resident_env(env, sock),
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, cwd=ROOT)
-    assert proc.stderr is not None
-    said = [proc.stderr.readline()]
-    while said[-1] and "serving whatif on" not in said[-1]:  # said once it is ready (a warning may come first)
-        said.append(proc.stderr.readline())
-    if not said[-1]:
-        raise SystemExit(f"corelnav serve did not start: {''.join(said)[-400:]}")
-    return proc
+    from startup import start_server as start  # benchmarks/, this script's directory
+
+    return start(_resident_env(env, sock))
 
 
 def make_mission(work: Path, seed: int) -> Path:

@@ -10,11 +10,14 @@ warm) of the installed ``corelnav`` entry point in a fresh interpreter:
   of the top-level imports' cumulative times), less what a bare ``python -c pass`` imports
   (the interpreter's own start-up: ``site``, ``encodings``). Aim: <= 0.3 s (issue 12).
 
-``inspect`` is measured twice: ``inspect_first`` with the user's summary cache emptied
+``inspect`` is measured three ways: ``inspect_first`` with the user's summary cache emptied
 before every run (a log this code never summarized: every frame decoded, numpy, pydantic,
-OpenCV and mcap imported), and ``inspect_again`` with it kept (``corelnav.summary_cache``:
-the summary of an intact log is found by the SHA-256 of its bytes). The timed processes
-use a cache directory of their own (``CORELNAV_CACHE_DIR``), never the user's.
+OpenCV and mcap imported), ``inspect_again`` with it kept (``corelnav.summary_cache``:
+the summary of an intact log is found by the SHA-256 of its bytes), and
+``inspect_first_served``, the cache emptied, with a ``corelnav serve`` running that the
+inspect hands the summary to (``corelnav.resident``). The timed processes use a cache
+directory of their own (``CORELNAV_CACHE_DIR``), never the user's, and see no server of
+the user's (``CORELNAV_NO_SERVE``).
 
 The log is the golden ``relational-4-no-crossnode`` log (0.4 MB, 200 ticks). Prints its
 figures as JSON last, with the machine's core count and the sample counts. The timed
@@ -48,8 +51,12 @@ atexit.register(shutil.rmtree, _PYC, True)
 #: the timed processes' corelnav cache (summaries), emptied where a run must find none
 _CACHE = tempfile.mkdtemp(prefix="corelnav-startup-cache-")
 atexit.register(shutil.rmtree, _CACHE, True)
-ENV = {**{k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}, "PYTHONPYCACHEPREFIX": _PYC,
-       "CORELNAV_CACHE_DIR": _CACHE}
+ENV = {**{k: v for k, v in os.environ.items() if k not in ("PYTHONDONTWRITEBYTECODE", "CORELNAV_SERVE_SOCKET")},
+       "PYTHONPYCACHEPREFIX": _PYC, "CORELNAV_CACHE_DIR": _CACHE, "CORELNAV_NO_SERVE": "1"}
+#: ENV with a ``corelnav serve`` of this benchmark's own (``inspect_first_served``)
+_SOCK_DIR = tempfile.mkdtemp(prefix="cn-", dir="/tmp")  # AF_UNIX paths are short
+atexit.register(shutil.rmtree, _SOCK_DIR, True)
+SERVED_ENV = {**{k: v for k, v in ENV.items() if k != "CORELNAV_NO_SERVE"}, "CORELNAV_SERVE_SOCKET": str(Path(_SOCK_DIR) / "s.sock")}
 
 
 def top_level_import_s(args: list[str], env: dict[str, str] | None = None) -> float:
@@ -67,9 +74,9 @@ def top_level_import_s(args: list[str], env: dict[str, str] | None = None) -> fl
     return total_us / 1e6
 
 
-def _wall_s(args: list[str]) -> float:
+def _wall_s(args: list[str], env: dict[str, str] | None = None) -> float:
     t0 = time.perf_counter()
-    p = subprocess.run([sys.executable, *args], capture_output=True, cwd=ROOT, timeout=120, env=ENV)
+    p = subprocess.run([sys.executable, *args], capture_output=True, cwd=ROOT, timeout=120, env=ENV if env is None else env)
     dt = time.perf_counter() - t0
     if p.returncode != 0:
         raise SystemExit(f"{' '.join(args)} exited {p.returncode}: {p.stderr.decode()[-400:]}")
@@ -80,18 +87,19 @@ def _no_summaries() -> None:
     shutil.rmtree(Path(_CACHE) / "summaries", ignore_errors=True)
 
 
-def measure(args: list[str], samples: int, bare_import_s: float, before: Callable[[], None] = lambda: None) -> dict[str, object]:
+def measure(args: list[str], samples: int, bare_import_s: float, before: Callable[[], None] = lambda: None,
+            env: dict[str, str] | None = None) -> dict[str, object]:
     """``samples`` wall times and import times of ``python ARGS``; ``before``: run before each run."""
     before()
-    _wall_s(args)  # warm-up
+    _wall_s(args, env)  # warm-up
 
     def wall() -> float:
         before()
-        return _wall_s(args)
+        return _wall_s(args, env)
 
     def imports() -> float:
         before()
-        return max(0.0, top_level_import_s(args) - bare_import_s)
+        return max(0.0, top_level_import_s(args, env) - bare_import_s)
 
     walls = [wall() for _ in range(samples)]
     imports_s = [imports() for _ in range(samples)]
@@ -103,6 +111,29 @@ def measure(args: list[str], samples: int, bare_import_s: float, before: Callabl
         "import_s_p50": round(statistics.median(imports_s), 3),
         "import_s_max": round(max(imports_s), 3),
     }
+
+
+def start_server(env: dict[str, str]) -> subprocess.Popen[str]:
+    """``corelnav serve`` on ``env``'s ``CORELNAV_SERVE_SOCKET``, returned once it says it is ready."""
+    server = subprocess.Popen([str(ENTRY), "serve", "--idle-timeout", "600"], env=env, stdout=subprocess.DEVNULL,
+                              stderr=subprocess.PIPE, text=True, cwd=ROOT)
+    assert server.stderr is not None
+    said = [server.stderr.readline()]
+    while said[-1] and "serving whatif" not in said[-1]:  # said once it is ready (a warning may come first)
+        said.append(server.stderr.readline())
+    if not said[-1]:
+        raise SystemExit(f"corelnav serve did not start: {''.join(said)[-400:]}")
+    return server
+
+
+def _served(run: Callable[[], dict[str, object]]) -> dict[str, object]:
+    """``run`` while a ``corelnav serve`` listens on ``SERVED_ENV``'s socket."""
+    server = start_server(SERVED_ENV)
+    try:
+        return run()
+    finally:
+        server.terminate()
+        server.wait(timeout=60)
 
 
 def main() -> None:
@@ -117,6 +148,8 @@ def main() -> None:
         "help": measure([str(ENTRY), "--help"], args.samples, bare),
         "inspect_first": measure([str(ENTRY), "inspect", str(LOG)], args.samples, bare, before=_no_summaries),
         "inspect_again": measure([str(ENTRY), "inspect", str(LOG)], args.samples, bare),
+        "inspect_first_served": _served(lambda: measure([str(ENTRY), "inspect", str(LOG)], args.samples, bare, before=_no_summaries,
+                                                        env=SERVED_ENV)),
         "aim_import_s": 0.3,
     }
     print(json.dumps(out, sort_keys=True))

@@ -304,6 +304,15 @@ def run(mission_path: str, out: str | None, seed: int | None, preset: str, sets:
 # --------------------------------------------------------------------------- inspect
 
 
+def _handed_over() -> int | None:
+    """The exit code of this command run by a ``corelnav serve`` (``corelnav/resident.py``), or
+    None where no server of this user and this code answers (the command then runs here)."""
+    from corelnav import resident
+
+    root = click.get_current_context().find_root().command
+    return resident.hand_over(root.invoked_args) if isinstance(root, Group) else None
+
+
 def log_summary(path: str, instances: bool = False, rescore: bool = False) -> dict[str, Any]:
     """What ``inspect`` prints; ``instances``: also fold the log and tell, for every instance
     a task's timeline names, what it is made of and why (association provenance);
@@ -402,6 +411,8 @@ def inspect(log: str, as_json: bool, timeline: bool, rescore: bool) -> None:
     if cached is not None:
         info = {**cached, "log": log}
     else:
+        if (handed := _handed_over()) is not None:  # a `corelnav serve` of this user and this code summarized it (and cached it)
+            sys.exit(handed)
         info = log_summary(log, instances=timeline, rescore=rescore)
         if key is not None:
             summary_cache.store(key, info)
@@ -688,9 +699,7 @@ def whatif(log: str, from_tick: int, preset: str | None, sets: tuple[str, ...], 
     began = time.perf_counter()
     from corelnav import resident
 
-    root = click.get_current_context().find_root().command
-    handed = resident.hand_over(root.invoked_args) if isinstance(root, Group) else None
-    if handed is not None:  # a `corelnav serve` of this user and this code ran it
+    if (handed := _handed_over()) is not None:  # a `corelnav serve` of this user and this code ran it
         sys.exit(handed)
     from corelnav.backends import make_adapter
     from corelnav.providers import build_gateway, llm_for_log, llm_roles, models_info, with_llm
@@ -781,7 +790,8 @@ def serve(socket_file: str | None, idle_timeout: float) -> None:
     The modules and event models a fork needs are loaded once, so a `corelnav whatif` of
     this user that finds this server (same socket, same corelnav code) reaches its first
     decision in a fraction of a second; it runs with the client's arguments, working
-    directory and environment, and gives the same fork. Ctrl-C stops the server when idle.
+    directory and environment, and gives the same fork. An `inspect` of a log not yet
+    summarized is handed here too. Ctrl-C stops the server when idle.
     """
     from corelnav import resident
 

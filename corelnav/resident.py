@@ -1,4 +1,4 @@
-"""A resident corelnav for what-if forks: ``corelnav serve``, and ``whatif`` handed to it.
+"""A resident corelnav for what-if forks: ``corelnav serve``, and ``whatif`` (and ``inspect``) handed to it.
 
 Why: a fresh ``corelnav whatif`` spends 0.8-0.9 s importing numpy, scipy, pydantic,
 OpenCV and the MCAP reader and building the event models before its first decision
@@ -9,6 +9,9 @@ client's own process â€” the same arguments, working directory and environment â
 sends back what it printed and its exit code. Scrubbing a timeline ("what if robot 1 had
 gone left at tick 40, or 41?") is a series of such forks.
 
+- ``inspect`` of a log its summary cache does not hold (``corelnav.summary_cache``) is handed
+  over too, so that its process imports none of what the summary needs (numpy,
+  pydantic, OpenCV, mcap); the server stores the summary, the next inspect finds it.
 - Hand-over: ``whatif`` looks for the socket (``$CORELNAV_SERVE_SOCKET``, else
   ``serve.sock`` in the user's cache directory) before it imports anything heavy. Where
   nothing listens there, where the server runs other code (its source fingerprint,
@@ -46,8 +49,9 @@ from engine import usercache
 
 SOCKET_ENV = "CORELNAV_SERVE_SOCKET"
 NO_SERVE_ENV = "CORELNAV_NO_SERVE"
-#: the commands a server runs (the others always run where they are typed)
-SERVED = ("whatif",)
+#: the commands a server runs (the others always run where they are typed): forks, and
+#: summaries of logs not yet in the summary cache
+SERVED = ("whatif", "inspect")
 #: True in the server's process: a command it runs is never handed over again
 SERVING = False
 _ACTIVE = False
@@ -258,7 +262,7 @@ def serve(path: Path, idle_timeout_s: float, note: Callable[[str], None]) -> str
     try:
         preload()
         sock.settimeout(idle_timeout_s if idle_timeout_s > 0 else None)
-        note(f"serving whatif on {path} (pid {os.getpid()}, code {fingerprint[:12]}); Ctrl-C to stop")
+        note(f"serving {', '.join(SERVED)} on {path} (pid {os.getpid()}, code {fingerprint[:12]}); Ctrl-C to stop")
         while True:
             try:
                 conn, _ = sock.accept()

@@ -46,7 +46,7 @@ def _start(sock: Path, *args: str) -> subprocess.Popen[str]:
     proc = subprocess.Popen([str(ENTRY), "serve", *args], env=_env(sock), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     assert proc.stderr is not None
     said = []
-    while not said or "serving whatif on" not in said[-1]:  # said once it is ready (a warning may come first)
+    while not said or "serving whatif" not in said[-1]:  # said once it is ready (a warning may come first)
         said.append(proc.stderr.readline())
         assert said[-1], "".join(said)  # it exited without saying so
     return proc
@@ -172,3 +172,21 @@ def test_a_request_runs_in_the_clients_directory_and_environment(tmp_path: Path)
         assert os.getcwd() == str(tmp_path) and dict(os.environ) == {"ONLY": "this"}
     assert (out.getvalue(), err.getvalue()) == ("to the client\n", "warning\n")
     assert os.getcwd() == before_cwd and dict(os.environ) == before_env
+
+
+def test_an_inspect_not_yet_cached_is_summarized_by_the_server(server: Path, tmp_path: Path) -> None:
+    """The client imports nothing the summary needs; it prints what a local inspect prints, and
+    the server leaves the summary in the client's cache for the next inspect."""
+    log = Path(__file__).resolve().parents[1] / "golden" / "mixed-2-corelnav.mcap"
+    code = ("import json, sys\nfrom corelnav.cli import main\ncode = 0\n"
+            "try:\n    main(sys.argv[1:], prog_name='corelnav')\nexcept SystemExit as e:\n    code = e.code\n"
+            "print(json.dumps(sorted(m for m in ('numpy', 'pydantic', 'cv2', 'mcap') if m in sys.modules)), file=sys.stderr)\n"
+            "sys.exit(code)\n")
+    there = subprocess.run([sys.executable, "-c", code, "inspect", str(log), "--json"], capture_output=True, text=True, timeout=300,
+                           env=_env(server, CORELNAV_CACHE_DIR=str(tmp_path / "cache")))
+    here = subprocess.run([str(ENTRY), "inspect", str(log), "--json"], capture_output=True, text=True, timeout=300,
+                          env=_env(server, CORELNAV_CACHE_DIR=str(tmp_path / "other"), **{resident.NO_SERVE_ENV: "1"}))
+    assert there.returncode == here.returncode == 0, there.stderr
+    assert there.stdout == here.stdout
+    assert json.loads(there.stderr.strip().splitlines()[-1]) == []
+    assert len(list((tmp_path / "cache" / "summaries").glob("*.json"))) == 1
