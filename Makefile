@@ -40,7 +40,7 @@ $(FOXGLOVE_SCHEMAS): tools/foxglove-schemas/package.json tools/foxglove-schemas/
 ## test: lint, type-check and the whole test suite
 test: $(STAMP) $(MCAP_CHECK) $(FOXGLOVE_SCHEMAS)
 	$(BIN)/ruff check engine adapters corelnav tests benchmarks tools
-	$(BIN)/mypy engine adapters corelnav
+	$(BIN)/mypy engine adapters corelnav benchmarks
 	$(BIN)/python -m pytest -p no:cacheprovider -rs tests; rc=$$?; \
 	  if [ $$rc -eq 5 ]; then echo "pytest collected no tests: failing" >&2; exit 1; fi; exit $$rc
 
@@ -48,7 +48,7 @@ lint: $(STAMP)
 	$(BIN)/ruff check engine adapters corelnav tests benchmarks tools
 
 typecheck: $(STAMP)
-	$(BIN)/mypy engine adapters corelnav
+	$(BIN)/mypy engine adapters corelnav benchmarks
 
 ## bench: every benchmark; each prints its figures as JSON last
 bench: $(STAMP)

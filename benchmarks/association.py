@@ -22,6 +22,7 @@ import statistics
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -40,7 +41,9 @@ def speed(frames_n: int = 60) -> dict[str, float | int]:
         boxes.append((i + 1, "box" if i % 2 else "chair", (2.5 + r * 0.6, -2.0 + c * 0.8, 0.0, 2.9 + r * 0.6, -1.6 + c * 0.8, 0.5 + 0.1 * (i % 3))))
     frames = [frame("r0" if t % 2 else "r1", Pose(x=0.02 * t, y=0.01 * (t % 3)), boxes, tick=t) for t in range(frames_n)]
     rules = started().rules
-    instances, tracks, nxt = {}, {}, 1
+    instances: dict[Any, Any] = {}
+    tracks: dict[Any, Any] = {}
+    nxt = 1
     times = []
     for f in frames:
         t0 = time.perf_counter()

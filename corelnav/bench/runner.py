@@ -200,11 +200,14 @@ def warm_worker(embedders: Sequence[str]) -> None:
 
 
 def worker_info() -> dict[str, Any]:
-    """Which process this is, what its initializer warmed, how many jobs it began and how
-    many times it loaded MiniLM (1 in a warmed worker, whatever the number of jobs)."""
+    """Which process this is, what its initializer warmed, how many jobs it began, how
+    many times it loaded MiniLM (1 in a warmed worker, whatever the number of jobs), and
+    how many texts MiniLM embedded in a forward pass and how many the user's vector store
+    answered (``adapters.models.vector_store``), over the worker's life so far."""
     embedders = sys.modules.get("adapters.models.embedders")
-    loads = int(embedders.MiniLMEmbedder.loads) if embedders is not None else 0
-    return {"pid": os.getpid(), "warmed": list(_WORKER["warmed"]), "jobs": int(_WORKER["jobs"]), "minilm_loads": loads}
+    counts = embedders.MiniLMEmbedder.counters() if embedders is not None else {"loads": 0, "passes": 0, "store_hits": 0}
+    return {"pid": os.getpid(), "warmed": list(_WORKER["warmed"]), "jobs": int(_WORKER["jobs"]),
+            **{f"minilm_{k}": v for k, v in counts.items()}}
 
 
 def run_job(job: Job) -> dict[str, Any]:

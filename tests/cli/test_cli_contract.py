@@ -137,9 +137,10 @@ def test_same_mission_same_digest_across_processes_and_hash_seeds(tmp_path: Path
     path = tmp_path / "m.json"
     path.write_text(json.dumps(m))
     digests = set()
+    store = {"CORELNAV_CACHE_DIR": str(tmp_path / "cache")}  # MiniLM's vector store, empty at first
     procs = []  # both processes at once: two cores, half the wall time
-    for seed in ("0", "4242"):
-        env = dict(__import__("os").environ, PYTHONHASHSEED=seed)
+    for seed, extra in (("0", {"CORELNAV_NO_VECTOR_STORE": "1"}), ("4242", store)):  # one computes all, one fills the store
+        env = dict(__import__("os").environ, PYTHONHASHSEED=seed, **extra)
         procs.append(subprocess.Popen([sys.executable, "-m", "corelnav.cli", "run", str(path), "--ticks", "25", "--json",
                                        "--out", str(tmp_path / f"{seed}.mcap")],
                                       stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT, env=env))
@@ -148,6 +149,15 @@ def test_same_mission_same_digest_across_processes_and_hash_seeds(tmp_path: Path
         assert proc.returncode == 0, err
         digests.add(json.loads(out)["digest"])
     assert len(digests) == 1
+    if embedder == "minilm":  # every vector from the store, torch unimportable: the same run again
+        fake = tmp_path / "no-torch" / "torch"
+        fake.mkdir(parents=True)
+        (fake / "__init__.py").write_text("raise ImportError('a run served by the vector store imports no torch')\n")
+        env = dict(__import__("os").environ, PYTHONHASHSEED="99", PYTHONPATH=str(fake.parent), **store)
+        proc = subprocess.run([sys.executable, "-m", "corelnav.cli", "run", str(path), "--ticks", "25", "--json",
+                               "--out", str(tmp_path / "served.mcap")], capture_output=True, text=True, cwd=ROOT, env=env, timeout=600)
+        assert proc.returncode == 0, proc.stderr
+        assert json.loads(proc.stdout)["digest"] in digests
     if embedder == "hash":  # a fork in another hash seed, from the run's snapshots, is the same run again
         env = dict(__import__("os").environ, PYTHONHASHSEED="777")
         proc = subprocess.run([sys.executable, "-m", "corelnav.cli", "whatif", str(tmp_path / "0.mcap"), "--from-tick", "17",

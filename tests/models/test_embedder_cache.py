@@ -1,49 +1,25 @@
 """MiniLM is loaded once per process and each text's vector is kept (issue 12).
 
-A stand-in model replaces the real one (no torch here): it counts loads and the texts it
-encodes, and gives each text a vector of its own, so the tests see exactly which texts
-reached the model.
+A stand-in model replaces the real one (no torch here, ``fake_minilm.py``): it counts loads
+and the texts it encodes, so the tests see exactly which texts reached the model.
 """
 
 from __future__ import annotations
 
-import hashlib
-from collections import OrderedDict
 from typing import Any
 
 import numpy as np
 import pytest
+from fake_minilm import fresh_process
 
 from adapters.models import embedders
 from adapters.models.embedders import DIM, MiniLMEmbedder
 
 
-class FakeModel:
-    def __init__(self) -> None:
-        self.encoded: list[str] = []
-
-    def encode(self, texts: list[str], batch_size: int, **_: Any) -> np.ndarray:
-        assert batch_size == 1  # one text per forward pass, as with the real model
-        self.encoded.extend(texts)
-        rows = [np.frombuffer(hashlib.sha256(t.encode()).digest() * 48, np.uint8)[:DIM].astype(np.float32) for t in texts]
-        return np.stack(rows)
-
-
 @pytest.fixture
 def fake(monkeypatch: pytest.MonkeyPatch) -> dict[str, Any]:
-    """A fresh process's MiniLM state, with a loader that hands out one FakeModel per load."""
-    box: dict[str, Any] = {"loads": 0, "model": None}
-
-    def load() -> FakeModel:
-        box["loads"] += 1
-        box["model"] = FakeModel()
-        return box["model"]
-
-    monkeypatch.setattr(embedders, "load_minilm", load)
-    monkeypatch.setattr(MiniLMEmbedder, "_shared", None)
-    monkeypatch.setattr(MiniLMEmbedder, "loads", 0)
-    monkeypatch.setattr(MiniLMEmbedder, "_memo", OrderedDict())
-    return box
+    """A fresh process's MiniLM state, the per-process memo alone (the store: test_vector_store.py)."""
+    return fresh_process(monkeypatch, store=False)
 
 
 def test_every_embedder_of_a_process_shares_one_model_load(fake: dict[str, Any]) -> None:
