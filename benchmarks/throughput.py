@@ -26,8 +26,9 @@ runs against is chosen, never the user's own (``--store``):
 The JSON says which, with the texts the episodes requested (``embed_texts``), how many
 of them reached the model (``embedded``: the rows the bench added to the store; with
 ``off``, unknown) and ``reused_share`` = 1 - embedded / embed_texts, the share answered
-without a forward pass (a worker's memo or the store). The profiled
-episode runs against the store the bench left, and so embeds what that store lacks.
+without a forward pass (a worker's memo or the store). The profiled episode
+runs with no store and an empty memo (a new machine's first episode), so its MiniLM share
+is the most an episode pays.
 """
 
 from __future__ import annotations
@@ -113,10 +114,13 @@ def bench(suite: str, episodes: int, seed: int, workers: int, embedder: str, db:
 
 
 def profile(suite: str, index: int, ticks: int | None, embedder: str, logs: str) -> dict[str, Any]:
-    """One episode under cProfile, in a process warmed as a bench worker is (imports, model)."""
+    """One episode under cProfile, in a process warmed as a bench worker is (imports, model),
+    every text embedded by a forward pass (no vector store)."""
+    from adapters.models import vector_store
     from corelnav.bench.profile import profile_job
     from corelnav.bench.runner import Job, warm_worker
 
+    os.environ[vector_store.OFF_ENV] = "1"
     warm_worker((embedder,))
     job = Job(suite=suite, index=index, seed=0, n_robots=None, method="corelnav", logs_dir=logs, ticks=ticks, embedder=embedder)
     return profile_job(job)

@@ -953,6 +953,7 @@ def _method_list(text: str) -> list[str]:
               help="Parser of the instruction (models.parser; default the rule parser). llm: the generated episodes' endpoint, "
                    "http://127.0.0.1:8000/v1 (a local OpenAI-compatible server); a bench does not apply --llm-url settings yet.")
 @protocol_option
+@interruptible
 def bench(suite: str, methods: str, n: int, seed: int, workers: int | None, executor: str, scheduler: str | None, db: str | None,
           json_path: str | None, md_path: str | None, logs_dir: str, robots: str | None, ticks: int | None, embedder: str | None,
           sets: tuple[str, ...], noise: str | None, oracle_tasks: bool, parser: str | None, protocol: str | None) -> None:

@@ -112,8 +112,10 @@ def signals_as_interrupt() -> Iterator[None]:
 def interruptible(f: Callable[..., Any]) -> Callable[..., Any]:
     """A command callback during which SIGTERM is Ctrl-C (:func:`signals_as_interrupt`).
 
-    For the commands that write a log as they go (``run``, ``whatif``): a ``kill`` ends
-    them like Ctrl-C, with ``MissionEnded(reason="interrupted")``, the log closed, exit 130.
+    For the commands that write a log as they go (``run``, ``whatif``, ``bench``): a ``kill``
+    ends them like Ctrl-C, with ``MissionEnded(reason="interrupted")``, the log closed, exit
+    130, and a signal during a mission loop waits for its next safe point (a bench's
+    episode is then never recorded as failed by an interrupt torn into another error).
     Put it below the ``click`` decorators, right above the function.
     """
 

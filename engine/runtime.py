@@ -23,7 +23,8 @@ from __future__ import annotations
 
 import hashlib
 import logging
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -89,6 +90,35 @@ def request_stop() -> bool:
 
 def _stop_point() -> None:
     if _Stops.asked:
+        raise KeyboardInterrupt
+
+
+def stop_point() -> None:
+    """Raise ``KeyboardInterrupt`` if a stop was asked for (inside :func:`stoppable`)."""
+    _stop_point()
+
+
+@contextmanager
+def stoppable() -> Iterator[None]:
+    """Work made of mission loops one after another (a bench's episodes in this process),
+    during which a signal asks for a stop instead of raising where it lands.
+
+    Why: between two loops no loop runs, and a ``KeyboardInterrupt`` raised there — in
+    the next episode's set-up, its log's header — is turned by pydantic into a
+    serialization error, which a bench recorded as a failed episode before going on to
+    the rest (exit 0: the Ctrl-C was lost). Inside, the caller checks :func:`stop_point`
+    between its pieces, the loops stop at their own safe points, and a stop still
+    pending at the end raises there.
+    """
+    _Stops.loops += 1
+    try:
+        yield
+    finally:
+        _Stops.loops -= 1
+        asked = _Stops.asked
+        if _Stops.loops <= 0:
+            _Stops.loops, _Stops.asked = 0, False
+    if asked:
         raise KeyboardInterrupt
 
 
@@ -403,12 +433,11 @@ def run_loop(
     outcome = _end(rec, mission, adapter, reason, tick, error=error)
     if snapshots is not None:  # the whole run's event digests: a fork's parent digest without decoding it
         _snapshot(rec, snapshots, None, tick)
-    # A stop asked for after the loop's last safe point (during the final policy round)
-    # still stops the caller: the mission ended on its own and its log says so, but a
-    # bench or a what-if must not go on to the next run (a Ctrl-C was lost so).
-    pending = _Stops.asked
-    _close(rec, adapter)
-    if pending:
+    # A stop asked for after the loop's last safe point (during the final policy round,
+    # or while the adapter and the log close) still stops the caller: the mission ended
+    # on its own and its log says so, but a bench or a what-if must not go on to the
+    # next run (a Ctrl-C was lost so).
+    if _close(rec, adapter):
         raise KeyboardInterrupt
     log.info("mission %s: ended (%s) at tick %d after %d events; digest %s",
              mission.name, reason, tick, rec.count, rec.digest.hexdigest())
@@ -448,7 +477,9 @@ def _end(rec: Recorder, mission: Mission, adapter: Adapter, reason: str, tick: i
     return outcome
 
 
-def _close(rec: Recorder, adapter: Adapter) -> None:
+def _close(rec: Recorder, adapter: Adapter) -> bool:
+    """Close the adapter and the log, and end this loop's count; whether a stop was asked
+    (up to the moment this loop stopped counting as running)."""
     try:
         adapter.close()
     finally:
@@ -456,6 +487,11 @@ def _close(rec: Recorder, adapter: Adapter) -> None:
             if rec.writer is not None:
                 rec.writer.close()
         finally:
+            # Read the request after the count drops: a signal from then on finds no
+            # loop and raises at once (``request_stop`` is False), so none is lost
+            # between reading it and clearing it.
             _Stops.loops -= 1
+            asked = _Stops.asked
             if _Stops.loops <= 0:
                 _Stops.loops, _Stops.asked = 0, False
+    return asked

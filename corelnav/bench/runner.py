@@ -298,8 +298,12 @@ def run_local(jobs: Sequence[Job], workers: int, sink: ResultSink, pool: LocalPo
     """Run ``jobs`` on ``pool`` (closed here; by default a new one of ``workers``), results to ``sink``."""
     pool = pool if pool is not None else LocalPool(workers)
     if pool.workers <= 1:
-        for job in jobs:
-            sink(run_job(job))
+        from engine.runtime import stop_point, stoppable
+
+        with stoppable():  # a Ctrl-C between episodes stops the bench before the next, never fails one
+            for job in jobs:
+                stop_point()
+                sink(run_job(job))
         return
     pending: set[Future[dict[str, Any]]] = set()
     it: Iterator[Job] = iter(jobs)

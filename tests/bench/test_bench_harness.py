@@ -116,7 +116,9 @@ def test_paired_bootstrap_brackets_a_known_difference() -> None:
     assert tables["table2"]["b"]["vs_ref"]["sr"]["diff"] == pytest.approx(-0.3)
 
 
-def test_ctrl_c_leaves_whole_episodes_and_the_rerun_completes_without_duplicates(tmp_path: Path) -> None:
+@pytest.mark.parametrize("signum", ["SIGINT", "SIGTERM"])
+def test_ctrl_c_leaves_whole_episodes_and_the_rerun_completes_without_duplicates(tmp_path: Path, signum: str) -> None:
+    """Ctrl-C, or a ``kill`` (SIGTERM, as Ctrl-C: ``corelnav.errors.interruptible``)."""
     import signal
     import subprocess
     import sys
@@ -135,7 +137,7 @@ def test_ctrl_c_leaves_whole_episodes_and_the_rerun_completes_without_duplicates
         while time.monotonic() < deadline and proc.poll() is None and _count(db) < 1:
             time.sleep(0.2)
         assert proc.poll() is None, "bench finished before it could be interrupted"
-        proc.send_signal(signal.SIGINT)
+        proc.send_signal(getattr(signal, signum))
         _, err = proc.communicate(timeout=60)
     finally:
         if proc.poll() is None:

@@ -100,3 +100,32 @@ def test_a_part_counts_only_the_calls_made_by_its_caller() -> None:
     out = summarize(stats, total_s=4.0, ticks=2, parts=[PARTS[0]])
     assert out["parts"]["policy.decide"]["s"] == 2.0 and out["parts"]["policy.decide"]["ms_per_tick"] == 1000.0
     assert out["parts"]["other"]["s"] == 2.0
+
+
+def test_a_signal_between_episodes_stops_an_in_process_bench_before_the_next_and_fails_none(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Ctrl-C while no mission loop runs (an episode's set-up): the bench's handler only asks
+    for a stop, and the bench stops before its next episode. It used to raise where it
+    landed, where pydantic turned it into a serialization error: a *failed* episode, and
+    the bench went on to the rest and exited 0."""
+    import signal
+
+    from corelnav.errors import _interrupt
+    from engine.runtime import request_stop
+
+    ran: list[int] = []
+
+    def job_signalled_in_set_up(job: Job) -> dict[str, Any]:
+        ran.append(job.index)
+        if job.index == 0:
+            try:
+                _interrupt(signal.SIGINT, None)  # the handler, as a signal landing here runs it
+            except KeyboardInterrupt:  # raised here, a serializer would have made it this:
+                return {"index": job.index, "status": "failed"}
+        return {"index": job.index, "status": "ok"}
+
+    monkeypatch.setattr(runner, "run_job", job_signalled_in_set_up)
+    results: list[dict[str, Any]] = []
+    with pytest.raises(KeyboardInterrupt):
+        run_local(_jobs(3), 1, results.append)
+    assert ran == [0] and results == [{"index": 0, "status": "ok"}]  # the episode whole, none after it
+    assert request_stop() is False  # nothing pending for whatever runs next

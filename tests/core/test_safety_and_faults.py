@@ -153,3 +153,35 @@ def test_a_stop_asked_for_in_the_last_round_still_stops_the_caller(tmp_path) -> 
     assert request_stop() is False  # no loop runs, nothing is left pending
     done = run_mission(m, make_adapter(m), make_policy("corelnav"), Gateway([HashingEmbedder(), RuleParser()]), out=tmp_path / "t.mcap")
     assert done.reason == "budget"  # the next run is not stopped by the old request
+
+
+def test_a_stop_asked_for_while_the_log_closes_still_stops_the_caller(tmp_path, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """Ctrl-C after the last round, while the adapter and the log close (a bench's episode
+    ending): the stop is not cleared with the loop's count, so the bench stops (it went on
+    to its next episodes and exited 0: ``test_bench_harness``'s Ctrl-C test, now and then)."""
+    import pytest
+
+    from adapters.models.embedders import HashingEmbedder
+    from adapters.models.parser import RuleParser
+    from corelnav.backends import make_adapter
+    from engine.events.log import LogWriter, read_log
+    from engine.events.types import MissionEnded
+    from engine.gateway import Gateway
+    from engine.policies.presets import make_policy
+    from engine.runtime import request_stop, run_mission
+
+    m = wall_mission(budget=3)
+    close = LogWriter.close
+    asked: list[bool] = []
+
+    def close_then_signal(self) -> None:  # type: ignore[no-untyped-def]
+        close(self)
+        asked.append(request_stop())  # the signal lands as the log closes: the loop still counts
+
+    monkeypatch.setattr(LogWriter, "close", close_then_signal)
+    with pytest.raises(KeyboardInterrupt):
+        run_mission(m, make_adapter(m), make_policy("corelnav"), Gateway([HashingEmbedder(), RuleParser()]), out=tmp_path / "s.mcap")
+    assert asked == [True]
+    events, report = read_log(tmp_path / "s.mcap")
+    assert not report.truncated and isinstance(events[-1], MissionEnded) and events[-1].reason == "budget"
+    assert request_stop() is False  # nothing is left pending for the next run
