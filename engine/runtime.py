@@ -88,14 +88,25 @@ def request_stop() -> bool:
     return True
 
 
-def _stop_point() -> None:
+def stop_point() -> None:
+    """Raise ``KeyboardInterrupt`` if a stop was asked for (a loop's safe point; inside
+    :func:`stoppable`, the caller's between its pieces)."""
     if _Stops.asked:
         raise KeyboardInterrupt
 
 
-def stop_point() -> None:
-    """Raise ``KeyboardInterrupt`` if a stop was asked for (inside :func:`stoppable`)."""
-    _stop_point()
+def _leave_loop() -> bool:
+    """End one loop's (or one :func:`stoppable`'s) count; whether a stop was asked so far.
+
+    The request is read after the count drops: a signal from then on finds no loop and
+    raises at once (``request_stop`` is False), so none is lost between reading the
+    request and clearing it with the last count.
+    """
+    _Stops.loops -= 1
+    asked = _Stops.asked
+    if _Stops.loops <= 0:
+        _Stops.loops, _Stops.asked = 0, False
+    return asked
 
 
 @contextmanager
@@ -114,10 +125,7 @@ def stoppable() -> Iterator[None]:
     try:
         yield
     finally:
-        _Stops.loops -= 1
-        asked = _Stops.asked
-        if _Stops.loops <= 0:
-            _Stops.loops, _Stops.asked = 0, False
+        asked = _leave_loop()
     if asked:
         raise KeyboardInterrupt
 
@@ -265,7 +273,7 @@ def decide_rounds(
     """Run the policy's rounds for one tick; return the commands for the adapter."""
     commands: list[CommandIssued] = []
     for rnd in range(recorder.state.rules.max_rounds):
-        _stop_point()
+        stop_point()
         recorder.record(PolicyInvoked(tick=tick, round=rnd))
         decision = policy.decide(recorder.state)
         requests: list[ModelRequested] = []
@@ -417,7 +425,7 @@ def run_loop(
                 reason = "budget"
                 break
             tick += 1
-            _stop_point()
+            stop_point()
             for e in adapter.execute(commands, tick):
                 rec.record(e)
     except KeyboardInterrupt:
@@ -487,11 +495,5 @@ def _close(rec: Recorder, adapter: Adapter) -> bool:
             if rec.writer is not None:
                 rec.writer.close()
         finally:
-            # Read the request after the count drops: a signal from then on finds no
-            # loop and raises at once (``request_stop`` is False), so none is lost
-            # between reading it and clearing it.
-            _Stops.loops -= 1
-            asked = _Stops.asked
-            if _Stops.loops <= 0:
-                _Stops.loops, _Stops.asked = 0, False
+            asked = _leave_loop()
     return asked

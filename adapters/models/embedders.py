@@ -146,9 +146,9 @@ class MiniLMEmbedder:
         known = self._recall(texts)
         missing = [t for t in dict.fromkeys(texts) if t not in known]
         store = self.store() if missing else None
-        if store is not None:
-            stored = store.get(missing)
-            known.update(self._remember(list(stored), np.stack(list(stored.values()))) if stored else {})
+        stored = store.get(missing) if store is not None else {}
+        if stored:
+            known.update(self._remember(list(stored), np.stack(list(stored.values()))))
             missing = [t for t in missing if t not in stored]
         if missing:
             computed = self._remember(missing, self._encode(self._load(), missing))
