@@ -37,10 +37,35 @@ def _spec(task: TaskLike) -> TaskSpec:
     return task.spec if isinstance(task, TaskState) else task
 
 
+#: ``cos(a, b)`` of read-only vectors (recorded embeddings) by the identity of both; each
+#: entry holds its two arrays, so an id is never reused while it is kept
+_COSINES: dict[tuple[int, int], tuple[np.ndarray, np.ndarray, float]] = {}
+_COSINES_KEPT = 4096
+
+
 def cosine(a: np.ndarray | None, b: np.ndarray | None) -> float:
-    """``cos(a, b)``; 0 when either vector is unavailable or zero."""
+    """``cos(a, b)``; 0 when either vector is unavailable or zero.
+
+    Why remembered: Eq. 2's compatibilities compare every task with every node and
+    instance text on every policy call, and the recorded embeddings are the same
+    read-only arrays from call to call; a pair of writable arrays is computed each time.
+    """
     if a is None or b is None:
         return 0.0
+    if not (isinstance(a, np.ndarray) and isinstance(b, np.ndarray)) or a.flags.writeable or b.flags.writeable:
+        return _cosine(a, b)
+    key = (id(a), id(b))
+    got = _COSINES.get(key)
+    if got is not None and got[0] is a and got[1] is b:
+        return got[2]
+    value = _cosine(a, b)
+    if len(_COSINES) >= _COSINES_KEPT:
+        _COSINES.clear()
+    _COSINES[key] = (a, b, value)
+    return value
+
+
+def _cosine(a: np.ndarray, b: np.ndarray) -> float:
     a64 = np.asarray(a, dtype=np.float64).reshape(-1)
     b64 = np.asarray(b, dtype=np.float64).reshape(-1)
     na = float(np.linalg.norm(a64))

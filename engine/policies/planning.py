@@ -371,7 +371,7 @@ def astar(trav: np.ndarray, start: Cell, goal: Cell, resolution: float, grid: Se
     flat indices of the traversable bounding box padded by one untraversable cell (a
     flat index orders like ``(row, col)``, so heap ties break alike; the heuristic only
     uses differences), with each cell's allowed moves precomputed (``_move_masks``), the
-    best ``g`` in a list over the padded box, and an unreachable goal answered by the
+    best ``g`` less 1e-12 and the parent in lists over the padded box, and an unreachable goal answered by the
     4-connected labels of :func:`reachable` instead of exhausting the start's component.
     ``grid``: ``trav``'s ``SearchGrid`` when the caller has it (the same search).
     """
@@ -397,9 +397,11 @@ def astar(trav: np.ndarray, start: Cell, goal: Cell, resolution: float, grid: Se
     s = (src[0] - r0 + 1) * wp + src[1] - c0 + 1
     target = pgr * wp + pgc
     dr0, dc0 = abs(src[0] - gr), abs(src[1] - gc)
-    best = [math.inf] * len(allowed)  # the best g per padded cell (inf: not reached yet)
-    best[s] = 0.0
-    parent: dict[int, int] = {}
+    # per padded cell, the best g less 1e-12 (inf: not reached yet): the bound an
+    # improvement must beat, the same float as subtracting at every comparison
+    bound = [math.inf] * len(allowed)
+    bound[s] = 0.0 - 1e-12
+    parent = [0] * len(allowed)
     heap: list[tuple[float, float, int]] = [(resolution * (dr0 + dc0 + diag * min(dr0, dc0)), 0.0, s)]
     closed = bytearray(len(allowed))
     pop, push = heapq.heappop, heapq.heappush
@@ -422,8 +424,8 @@ def astar(trav: np.ndarray, start: Cell, goal: Cell, resolution: float, grid: Se
         for off, dr, dc, step in by_mask[allowed[p]]:
             q = p + off
             ng = g + step
-            if ng < best[q] - 1e-12:
-                best[q] = ng
+            if ng < bound[q]:
+                bound[q] = ng - 1e-12
                 parent[q] = p
                 er, ec = abs(er0 + dr), abs(ec0 + dc)
                 push(heap, (ng + resolution * (er + ec + diag * (er if er < ec else ec)), ng, q))

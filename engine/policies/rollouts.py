@@ -17,6 +17,7 @@ along the frontier's outward normal, truncated before the first occupied cell
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -62,6 +63,59 @@ def rollout_poses(xy: np.ndarray, f: Frontier, cfg: ShortlistConfig) -> list[tup
         dx, dy = pts[i][0] - pts[j][0], pts[i][1] - pts[j][1]
         yaw = math.atan2(dy, dx) if (dx or dy) else math.atan2(f.normal[1], f.normal[0])
         out.append((pts[i][0], pts[i][1], yaw))
+    return out
+
+
+def rollouts_of(occ: OccupancyMap, paths: Sequence[np.ndarray], goals: Sequence[Frontier], cfg: ShortlistConfig) -> list[list[tuple[float, float, float]]]:
+    """``rollout_poses(path_xy(occ, paths[i]), goals[i], cfg)`` for every ``i``, in one numpy pass.
+
+    Why: a plan rolls out a few dozen candidate paths, and one path at a time was mostly
+    numpy's per-call overhead. The paths (full-grid flat indices) are padded to one
+    length with their last cell, so a padded row's segment lengths are 0 and its
+    running sums stay at the path's length (the same sequential sums as one row alone);
+    ``searchsorted`` on a nondecreasing row is the count of its entries below the key,
+    which the padding (equal to the length, above every key) does not change. The
+    headings are ``math.atan2`` of the same differences, so every pose is the same float.
+    """
+    out: list[list[tuple[float, float, float]]] = [[] for _ in paths]
+    long = [i for i, p in enumerate(paths) if p.size >= 2]
+    for i, p in enumerate(paths):
+        if p.size < 2:
+            f = goals[i]
+            out[i] = [(f.xy[0], f.xy[1], math.atan2(f.normal[1], f.normal[0]))]
+    if not long:
+        return out
+    sizes = np.array([paths[i].size for i in long], dtype=np.int64)
+    width = int(sizes.max())
+    flat = np.empty((len(long), width), dtype=np.int64)
+    for row, i in enumerate(long):
+        p = paths[i]
+        flat[row, : p.size] = p
+        flat[row, p.size :] = p[-1]
+    w = occ.shape[1]
+    xs = occ.origin_x + (flat % w + 0.5) * occ.resolution
+    ys = occ.origin_y + (flat // w + 0.5) * occ.resolution
+    cum = np.zeros((len(long), width))
+    np.cumsum(np.hypot(np.diff(xs, axis=1), np.diff(ys, axis=1)), axis=1, out=cum[:, 1:])
+    total = cum[:, -1]
+    ns = cfg.rollout_samples
+    s = np.maximum(0.0, total[:, None] - np.array([cfg.rollout_len_m * (1.0 - k / ns) for k in range(1, ns + 1)])[None, :])
+    at = (cum[:, None, :] < (s - 1e-9)[:, :, None]).sum(axis=2)
+    back = (cum[:, None, :] < ((s - 0.3) - 1e-9)[:, :, None]).sum(axis=2)
+    last = sizes - 1
+    ii = np.minimum(at, last[:, None])
+    jj = np.where(ii > 0, np.minimum(np.maximum(0, back), ii - 1), 0)
+    rows = np.arange(len(long))[:, None]
+    xi, yi = xs[rows, ii].tolist(), ys[rows, ii].tolist()
+    dxs, dys = (xs[rows, ii] - xs[rows, jj]).tolist(), (ys[rows, ii] - ys[rows, jj]).tolist()
+    for row, i in enumerate(long):
+        f = goals[i]
+        poses = []
+        for k in range(ns):
+            dx, dy = dxs[row][k], dys[row][k]
+            yaw = math.atan2(dy, dx) if (dx or dy) else math.atan2(f.normal[1], f.normal[0])
+            poses.append((xi[row][k], yi[row][k], yaw))
+        out[i] = poses
     return out
 
 

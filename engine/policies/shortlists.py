@@ -54,7 +54,7 @@ from engine.policies.planning import (
     snap_to_traversable,
     wrap_angle,
 )
-from engine.policies.rollouts import path_xy, rollout_poses, terminal_pose, walk_paths
+from engine.policies.rollouts import rollouts_of, terminal_pose, walk_paths
 from engine.policies.visibility import (
     VisGrid,
     camera_fov,
@@ -205,24 +205,46 @@ def latest_node_pose(state: MissionState, robot: str) -> tuple[float, float, dic
     return (best.pose.x, best.pose.y, best.sector_map())
 
 
+def _sector_terms(node: tuple[float, float, dict[int, tuple[int, ...]]], a: dict[int, float]) -> list[tuple[float, list[float]]]:
+    """``(a_j, sector yaws in radians)`` of the node's instances with ``a_j > 0``, largest ``a_j`` first."""
+    terms = [(aj, [math.radians(yaw) for yaw in yaws]) for jid, yaws in sorted(node[2].items()) if (aj := a.get(jid, 0.0)) > 0.0]
+    terms.sort(key=lambda t: -t[0])
+    return terms
+
+
 def directional_prior(node: tuple[float, float, dict[int, tuple[int, ...]]] | None, a: dict[int, float], f: Frontier, sigma_deg: float) -> float:
     """``D^tau_i(f) = max_j [a_j]_+ exp(-(theta_f - yaw)^2 / 2 sigma^2)`` over j's sectors."""
+    return directional_priors(node, a, [f], sigma_deg)[0]
+
+
+def directional_priors(node: tuple[float, float, dict[int, tuple[int, ...]]] | None, a: dict[int, float], goals: Sequence[Frontier], sigma_deg: float) -> list[float]:
+    """``directional_prior`` of each of ``goals`` (the node's sector terms gathered once).
+
+    A term ``a_j exp(.)`` never exceeds ``a_j`` (the rounded product of ``a_j`` and a
+    number at most 1 is at most ``a_j``), so instances whose ``a_j`` cannot beat the
+    best so far are skipped, largest ``a_j`` first: the same maximum of the same floats.
+    """
     if node is None:
-        return 0.0
-    x, y, sectors = node
-    if math.hypot(f.xy[0] - x, f.xy[1] - y) < 1e-9:
-        return 0.0
-    theta = math.atan2(f.xy[1] - y, f.xy[0] - x)
+        return [0.0] * len(goals)
+    x, y, _sectors = node
+    terms = _sector_terms(node, a)
     sig = math.radians(sigma_deg)
-    best = 0.0
-    for jid in sorted(sectors):
-        aj = a.get(jid, 0.0)
-        if aj <= best:
+    den = 2.0 * sig * sig
+    out: list[float] = []
+    for f in goals:
+        if not terms or math.hypot(f.xy[0] - x, f.xy[1] - y) < 1e-9:
+            out.append(0.0)
             continue
-        for yaw in sectors[jid]:
-            d = wrap_angle(theta - math.radians(yaw))
-            best = max(best, aj * math.exp(-(d * d) / (2.0 * sig * sig)))
-    return best
+        theta = math.atan2(f.xy[1] - y, f.xy[0] - x)
+        best = 0.0
+        for aj, yaws in terms:
+            if aj <= best:
+                break
+            for yaw in yaws:
+                d = wrap_angle(theta - yaw)
+                best = max(best, aj * math.exp(-(d * d) / den))
+        out.append(best)
+    return out
 
 
 def view_bonus(state: MissionState, task: str, frontiers: Sequence[Frontier], cfg: ShortlistConfig) -> np.ndarray:
@@ -343,19 +365,18 @@ def build_context(state: MissionState, cfg: PolicyConfig, robots: Sequence[str],
         reach = np.isfinite(dist[ri][goal_nodes])
         paths = walk_paths(pred[ri], goal_nodes, src)
         for k, f in enumerate(frontiers):
-            if not reach[k]:
-                continue
-            full = graph.full_idx[paths[k]]
-            xy = path_xy(occ, full)
-            ids = [f.id]
-            for p in rollout_poses(xy, f, sc):
-                key = (*occ.to_cell(p[0], p[1]), int(round(math.degrees(p[2]) / 5.0)) % 72)
-                if key not in pose_index:
-                    pose_index[key] = len(pose_list)
-                    pose_list.append(p)
-                ids.append(pose_index[key])
-            pending.append((robot, f, full, float(dist[ri][goal_nodes[k]])))
-            pose_rows.append(ids)
+            if reach[k]:
+                pending.append((robot, f, graph.full_idx[paths[k]], float(dist[ri][goal_nodes[k]])))
+    # every candidate's rollout at once; poses met again (cell and 5-degree heading) are cast once
+    for (_robot, f, _full, _length), poses in zip(pending, rollouts_of(occ, [p[2] for p in pending], [p[1] for p in pending], sc), strict=True):
+        ids = [f.id]
+        for p in poses:
+            key = (*occ.to_cell(p[0], p[1]), int(round(math.degrees(p[2]) / 5.0)) % 72)
+            if key not in pose_index:
+                pose_index[key] = len(pose_list)
+                pose_list.append(p)
+            ids.append(pose_index[key])
+        pose_rows.append(ids)
     fov = camera_fov(ordered[0], sc)
     vs = visibility(vis, np.array(pose_list), fov[0], fov[1])
     # |U_i(f)| and |V^end_i(f)| of every candidate at once (exact integer counts)
@@ -389,16 +410,23 @@ def build_context(state: MissionState, cfg: PolicyConfig, robots: Sequence[str],
 
         return finish
 
+    # D^tau_i(f) of every robot, task and goal (per robot and task, the node's sectors once)
+    prior = {(r.id, t.spec.id): directional_priors(nodes[r.id], comp[t.spec.id], frontiers, sc.sector_sigma_deg) for r in ordered for t in tasks}
+    # R_i(f): the share of the path's cells a teammate saw, for all paths at once (the
+    # mean of a bool row is its exact count over its length, as np.mean gives it)
+    sizes = np.array([p[2].size for p in pending], dtype=np.int64)
+    team = np.repeat(np.array([0xFF ^ (1 << (p[0].index % 8)) for p in pending], dtype=np.uint8), sizes)
+    hit = (seen_flat[np.concatenate([p[2] for p in pending])] & team) != 0
+    reuse = np.bincount(np.repeat(np.arange(len(pending)), sizes), weights=hit, minlength=len(pending))
     by_robot: dict[str, list[tuple[float, int, Candidate, int]]] = {r.id: [] for r in ordered}
     for i, (robot, f, full, length) in enumerate(pending):
         G = float(n_unk[i]) + sc.eta * float(n_end[i])
-        team = np.uint8(0xFF ^ (1 << (robot.index % 8)))
-        R = float(np.mean((seen_flat[full] & team) != 0)) if full.size else 0.0
+        R = float(reuse[i]) / float(full.size) if full.size else 0.0
         best_t: str | None = None
         best_e, best_d, best_o, best_b = 0.0, 0.0, 0.0, 0.0
         for t in tasks:
             tid = t.spec.id
-            D = directional_prior(nodes[robot.id], comp[tid], f, sc.sector_sigma_deg)
+            D = prior[(robot.id, tid)][f.id]
             obj = float(heat[tid][f.id])
             B = float(bonus[tid][f.id])
             E = sc.w_d * D / sc.scale_d + sc.w_o * obj / sc.scale_o + sc.w_b * B

@@ -37,6 +37,10 @@ class VisGrid:
     blocked: np.ndarray
     weight: np.ndarray
 
+    def codes(self) -> np.ndarray:
+        """Flat uint8 per cell: bit 0 set where it blocks, bit 1 where it holds unknown map cells."""
+        return (self.blocked.reshape(-1).view(np.uint8) | ((self.weight.reshape(-1) > 0).view(np.uint8) << 1)).astype(np.uint8)
+
     def count(self, cells: np.ndarray) -> float:
         """``|X ∩ X_unk|`` in map cells for sorted unique coarse indices ``cells``."""
         return float(self.weight.reshape(-1)[cells].sum()) if cells.size else 0.0
@@ -63,11 +67,20 @@ def vis_grid(occ: OccupancyMap, factor: int) -> VisGrid:
     sub = occ.grid[ra * factor : rb * factor, ca * factor : cb * factor]
     hs, ws = (rb - ra) * factor, (cb - ca) * factor
     occd = np.zeros((hs, ws), dtype=bool)
-    unk = np.zeros((hs, ws), dtype=np.int32)
+    unk = np.zeros((hs, ws), dtype=np.int64)
     occd[: sub.shape[0], : sub.shape[1]] = sub == OCCUPIED
     unk[: sub.shape[0], : sub.shape[1]] = sub == UNKNOWN
-    blocked[ra:rb, ca:cb] = occd.reshape(rb - ra, factor, cb - ca, factor).any(axis=(1, 3))
-    weight[ra:rb, ca:cb] = unk.reshape(rb - ra, factor, cb - ca, factor).sum(axis=(1, 3))
+    # any() and sum() over each factor x factor block as ORs and sums of strided slices
+    # (exact; numpy's multi-axis reductions over the 4-d reshape were most of the cost)
+    any_occ = occd[0::factor, 0::factor].copy()
+    count = unk[0::factor, 0::factor].copy()
+    for i in range(factor):
+        for j in range(factor):
+            if i or j:
+                any_occ |= occd[i::factor, j::factor]
+                count += unk[i::factor, j::factor]
+    blocked[ra:rb, ca:cb] = any_occ
+    weight[ra:rb, ca:cb] = count
     return VisGrid(factor, occ.origin_x, occ.origin_y, occ.resolution * factor, blocked, weight)
 
 
@@ -142,26 +155,39 @@ def visibility(vis: VisGrid, poses: np.ndarray, hfov_deg: float, range_m: float)
     pr = (poses[:, 1] - vis.origin_y) / vis.resolution
     pc = (poses[:, 0] - vis.origin_x) / vis.resolution
     ang = poses[:, 2:3] + offs[None, :]
-    rows = np.floor(pr[:, None, None] + np.sin(ang)[:, :, None] * t).astype(np.int64)
-    cols = np.floor(pc[:, None, None] + np.cos(ang)[:, :, None] * t).astype(np.int64)
+    # sample cells (int32: a few hundred thousand per plan, and half the memory traffic);
+    # pr + sin * t and floor as before, computed in place in one float buffer
+    f = np.sin(ang)[:, :, None] * t
+    f += pr[:, None, None]
+    np.floor(f, out=f)
+    rows = f.astype(np.int32)
+    np.multiply(np.cos(ang)[:, :, None], t, out=f)
+    f += pc[:, None, None]
+    np.floor(f, out=f)
+    cols = f.astype(np.int32)
     inb = (rows >= 0) & (rows < hc) & (cols >= 0) & (cols < wc)
-    flat = rows * wc + cols
+    rows *= wc
+    rows += cols
+    flat = rows
     flat[~inb] = 0
+    # one gather for both per-cell facts: bit 0 blocks, bit 1 holds unknown map cells
+    code = vis.codes()[flat]
     blk = ~inb
-    blk |= vis.blocked.reshape(-1)[flat]
+    blk |= (code & 1).view(bool)
     # a sample is seen when no sample before it on its ray blocks (the first block is seen)
     first = np.where(blk.any(axis=2), blk.argmax(axis=2), steps)
     seen = np.arange(steps)[None, None, :] <= first[:, :, None]
     seen &= inb
-    seen &= vis.weight.reshape(-1)[flat] > 0
-    pid = np.broadcast_to(np.arange(poses.shape[0])[:, None, None], seen.shape)[seen]
+    seen &= (code >> 1).view(bool)
+    pid = np.broadcast_to(np.arange(poses.shape[0], dtype=np.int64)[:, None, None], seen.shape)[seen]
     cells = flat[seen]
     mark = np.zeros(hc * wc, dtype=bool)
     mark[cells] = True
     universe = np.flatnonzero(mark)
-    col = np.cumsum(mark) - 1
+    col = np.cumsum(mark, dtype=np.int32)
+    col -= 1
     member = np.zeros((poses.shape[0], universe.size), dtype=bool)
-    member[pid, col[cells]] = True
+    member.reshape(-1)[pid * universe.size + col[cells]] = True
     weight = vis.weight.reshape(-1)[universe].astype(np.float64)
     return VisSets(universe, member, weight)
 

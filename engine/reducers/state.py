@@ -78,16 +78,27 @@ class OccupancyMap:
 
     def known_bounds(self, margin: int = 2) -> tuple[int, int, int, int]:
         """(r0, r1, c0, c1) bounding box of known cells, grown by ``margin``; whole grid if none."""
-        known = self.grid != UNKNOWN
-        rows = np.flatnonzero(known.any(axis=1))
-        cols = np.flatnonzero(known.any(axis=0))
-        if rows.size == 0:
+        box = self._known_box if not self.grid.flags.writeable else _known_box(self.grid)
+        if box is None:
             return (0, self.grid.shape[0], 0, self.grid.shape[1])
-        r0 = max(0, int(rows[0]) - margin)
-        r1 = min(self.grid.shape[0], int(rows[-1]) + 1 + margin)
-        c0 = max(0, int(cols[0]) - margin)
-        c1 = min(self.grid.shape[1], int(cols[-1]) + 1 + margin)
-        return (r0, r1, c0, c1)
+        r0, r1, c0, c1 = box
+        return (max(0, r0 - margin), min(self.grid.shape[0], r1 + margin), max(0, c0 - margin), min(self.grid.shape[1], c1 + margin))
+
+    @cached_property
+    def _known_box(self) -> tuple[int, int, int, int] | None:
+        """``_known_box`` of a read-only grid, once per map (a plan asks for it from several
+        stages, and each scan reads the whole grid)."""
+        return _known_box(self.grid)
+
+
+def _known_box(grid: np.ndarray) -> tuple[int, int, int, int] | None:
+    """The tight (r0, r1, c0, c1) box of the grid's known cells; ``None`` when there is none."""
+    known = grid != UNKNOWN
+    rows = np.flatnonzero(known.any(axis=1))
+    cols = np.flatnonzero(known.any(axis=0))
+    if rows.size == 0:
+        return None
+    return (int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1)
 
 
 #: an object this thin in plan (m) has a front and a back (``InstanceRecord.seen_side``)
