@@ -782,7 +782,6 @@ class PlanCache:
         self._graph: dict[tuple[int, float], Graph | None] = {}
         self._search: dict[tuple[int, float], SearchGrid | None] = {}
         self._rows: dict[tuple[int, float, Cell], tuple[np.ndarray, np.ndarray]] = {}
-        self._dist: dict[tuple[int, float, Cell], np.ndarray] = {}
 
     def _key(self, occ: OccupancyMap, clearance_m: float) -> tuple[int, float]:
         gid = id(occ.grid)
@@ -842,24 +841,21 @@ class PlanCache:
         dd, pp = self.rows(occ, clearance_m, [src])
         return to_full(graph, dd[0], pp[0], src)
 
-    def distances(self, occ: OccupancyMap, clearance_m: float, start: Cell) -> np.ndarray:
-        """The ``dist`` grid of :meth:`distance_field` alone (read-only, memoized per source).
+    def distances_at(self, occ: OccupancyMap, clearance_m: float, start: Cell, cells: Sequence[Cell]) -> np.ndarray:
+        """The ``dist`` of :meth:`distance_field` at ``cells`` alone (``inf`` where unreachable).
 
-        Why: the targets stage reads path costs only, and a predecessor grid of the whole
-        map per robot and grid was half of what it paid for them.
+        Why: the targets stage reads the path costs of a few approach cells per robot, and
+        a distance grid of the whole map per robot (megabytes on a large house, written
+        for a handful of reads) was most of what it paid for them.
         """
         trav = self.traversable(occ, clearance_m)
         src = snap_to_traversable(trav, start, occ.resolution)
         graph = self.graph(occ, clearance_m) if src is not None else None
-        if src is None or graph is None:
-            return np.full(trav.shape, np.inf)
-        key = (*self._key(occ, clearance_m), src)
-        got = self._dist.get(key)
-        if got is None:
-            dd, _pp = self.rows(occ, clearance_m, [src])
-            full = np.full(graph.shape[0] * graph.shape[1], np.inf)
-            full[graph.full_idx] = dd[0]
-            got = full.reshape(graph.shape)
-            got.setflags(write=False)
-            self._dist[key] = got
-        return got
+        out = np.full(len(cells), np.inf)
+        if src is None or graph is None or not cells:
+            return out
+        dd, _pp = self.rows(occ, clearance_m, [src])
+        nodes = np.array([graph.node(c) for c in cells], dtype=np.int64)
+        on = nodes >= 0
+        out[on] = dd[0][nodes[on]]
+        return out

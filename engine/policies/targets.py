@@ -329,11 +329,11 @@ def _fill(
     for i, r in enumerate(robots):
         if only is not None and not any(p == i for p, _ in only):
             continue
-        dist = cache.distances(occ, clearance, occ.to_cell(r.pose.x, r.pose.y))
+        at = occ.to_cell(r.pose.x, r.pose.y)
         for j, a in sets.items():
             if not a.cells or (only is not None and (i, j) not in only):
                 continue
-            d = np.array([dist[c] for c in a.cells])
+            d = cache.distances_at(occ, clearance, at, a.cells)
             choice = _choose(a, d, tier, inside_m, occ.resolution)
             if choice is not None and ((i, j) not in keys or choice[0] < keys[(i, j)]):
                 keys[(i, j)] = choice[0]
@@ -388,8 +388,7 @@ def reapproach(state: MissionState, cfg: PolicyConfig, task_id: str, robot_id: s
         a = approach_set(state, int(task.instance), trav, cfg.target)
         if not a.cells:
             continue
-        dist = cache.distances(occ, clearance, occ.to_cell(robot.pose.x, robot.pose.y))
-        d = np.array([dist[c] for c in a.cells])
+        d = cache.distances_at(occ, clearance, occ.to_cell(robot.pose.x, robot.pose.y), a.cells)
         choice = _choose(a, d, tier, inside_m, occ.resolution)
         if choice is not None and (found is None or choice[0] < found[0]):
             found = (choice[0], a.poses[choice[1]], float(d[choice[1]]))
