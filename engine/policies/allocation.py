@@ -36,7 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from engine.policies.config import JointConfig, PolicyConfig
-from engine.policies.planning import build_graph, fields_from
+from engine.policies.planning import bounding_box, build_graph, fields_from
 from engine.policies.raster import label
 from engine.policies.shortlists import Candidate, FrontierContext
 from engine.policies.visibility import WordClasses, pack_weighted, weighted_popcount
@@ -449,10 +449,17 @@ def _dgeo(ctx: FrontierContext, cands: list[Candidate], cap: float, eu: np.ndarr
     if n < 2:
         return out
     k = DGEO_FACTOR
-    h, w = ctx.trav.shape
-    hp, wp = -(-h // k) * k, -(-w // k) * k
-    pad = np.zeros((hp, wp), dtype=bool)
-    pad[:h, :w] = ctx.trav
+    box = ctx.graph.box if ctx.graph is not None and ctx.graph.trav is ctx.trav else bounding_box(ctx.trav)
+    if box is None:
+        return out
+    # the coarse grid over the traversable box only (its blocks aligned to the full grid's):
+    # every traversable cell lies inside, so the coarse cells, their graph (node order and
+    # edges) and their components are those of the whole map's coarse grid, shifted
+    ra, ca = box[0] // k, box[2] // k
+    rb, cb = -(-box[1] // k), -(-box[3] // k)
+    pad = np.zeros(((rb - ra) * k, (cb - ca) * k), dtype=bool)
+    part = ctx.trav[ra * k : rb * k, ca * k : cb * k]
+    pad[: part.shape[0], : part.shape[1]] = part
     # any() over each k x k block, as ORs of strided slices (exact; a multi-axis any() over
     # the 4-d reshape was most of this function's cost)
     cols = pad[:, 0::k].copy()
@@ -465,7 +472,7 @@ def _dgeo(ctx: FrontierContext, cands: list[Candidate], cap: float, eu: np.ndarr
     if graph is None:
         return out
     comp, _ = label(coarse, 8)
-    cells = [(c.frontier.cell[0] // k, c.frontier.cell[1] // k) for c in cands]
+    cells = [(c.frontier.cell[0] // k - ra, c.frontier.cell[1] // k - ca) for c in cands]
     uniq = sorted(set(cells))
     dist, _ = fields_from(graph, uniq, limit=cap)
     row = {cell: i for i, cell in enumerate(uniq)}

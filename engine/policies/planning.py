@@ -58,7 +58,8 @@ def traversable(occ: OccupancyMap, clearance_m: float) -> np.ndarray:
     return out
 
 
-def _bbox(mask: np.ndarray) -> tuple[int, int, int, int] | None:
+def bounding_box(mask: np.ndarray) -> tuple[int, int, int, int] | None:
+    """(r0, r1, c0, c1) of the true cells of ``mask`` (end exclusive); ``None`` when there is none."""
     rows = np.flatnonzero(mask.any(axis=1))
     if rows.size == 0:
         return None
@@ -67,21 +68,22 @@ def _bbox(mask: np.ndarray) -> tuple[int, int, int, int] | None:
 
 
 def _neighbour_table(trav: np.ndarray, ids: np.ndarray) -> np.ndarray:
-    """(n, 8) node ids of each traversable cell's neighbours per ``MOVES`` (-1 where none)."""
+    """(n, 8) node ids of each traversable cell's neighbours per ``MOVES`` (-1 where none).
+
+    ``ids`` is padded by one cell of -1, so each move's neighbour ids are one shifted view;
+    a diagonal is then taken out where an orthogonal neighbour it passes is missing.
+    """
     h, w = trav.shape
-    n = int(ids.max()) + 1 if ids.size else 0
-    nbr = np.full((n, len(MOVES)), -1, dtype=np.int64)
+    pad = np.full((h + 2, w + 2), -1, dtype=np.int64)
+    pad[1:-1, 1:-1] = ids
+    sel = trav.reshape(-1)
+    nbr = np.stack([pad[1 + dr : h + 1 + dr, 1 + dc : w + 1 + dc].reshape(-1)[sel] for dr, dc in MOVES])
+    has = nbr >= 0
     for k, (dr, dc) in enumerate(MOVES):
-        rs = slice(max(0, -dr), h - max(0, dr))
-        cs = slice(max(0, -dc), w - max(0, dc))
-        rd = slice(max(0, dr), h - max(0, -dr))
-        cd = slice(max(0, dc), w - max(0, -dc))
-        ok = trav[rs, cs] & trav[rd, cd]
         if dr != 0 and dc != 0:
             # no corner cutting: both orthogonal neighbours traversable
-            ok &= trav[rd, cs] & trav[rs, cd]
-        nbr[ids[rs, cs][ok], k] = ids[rd, cd][ok]
-    return nbr
+            nbr[k][~(has[k] & has[MOVES.index((dr, 0))] & has[MOVES.index((0, dc))])] = -1
+    return np.ascontiguousarray(nbr.T)
 
 
 @dataclass(frozen=True)
@@ -110,7 +112,7 @@ class Graph:
 
 def build_graph(trav: np.ndarray, resolution: float) -> Graph | None:
     """CSR graph of ``trav`` (metric edge weights), built vectorized; ``None`` if empty."""
-    box = _bbox(trav)
+    box = bounding_box(trav)
     if box is None:
         return None
     r0, r1, c0, c1 = box
@@ -266,7 +268,7 @@ def reachable(trav: np.ndarray, a: Cell, b: Cell) -> bool:
     bounding box) is far cheaper than a search that has to exhaust a component to learn
     that the goal lies outside it.
     """
-    box = _bbox(trav)
+    box = bounding_box(trav)
     if box is None:
         return False
     r0, r1, c0, c1 = box
@@ -351,7 +353,7 @@ class SearchGrid:
 
 def search_grid(trav: np.ndarray) -> SearchGrid | None:
     """``astar``'s preparation of ``trav`` (``None`` when nothing is traversable)."""
-    box = _bbox(trav)
+    box = bounding_box(trav)
     if box is None:
         return None
     r0, r1, c0, c1 = box
