@@ -440,22 +440,28 @@ def build_context(state: MissionState, cfg: PolicyConfig, robots: Sequence[str],
         by_robot[robot.id].append((bound, f.id, cand, i))
     for entries in by_robot.values():
         entries.sort(key=lambda e: (-e[0], e[1]))
+    def pull(batch: list[int]) -> None:
+        """String-pull the paths of ``batch`` together (``paths_waypoints``: the same waypoints as one by one)."""
+        for i, wps in zip(batch, paths_waypoints(occ, trav, [flat_to_cells(pending[i][2], w) for i in batch],
+                                                 trees=[trees.setdefault(pending[i][0].id, {}) for i in batch]), strict=True):
+            ready[i] = wps
+
     # The first K entries of each robot by bound always enter its top-K below (every
-    # entry does when w_a < 0), which finishes them: their paths are string-pulled here
-    # in one batch (``paths_waypoints``, the same waypoints as one by one).
-    sure = [e[3] for entries in by_robot.values() for e in (entries if sc.w_a < 0.0 else entries[: sc.K])]
-    for i, wps in zip(sure, paths_waypoints(occ, trav, [flat_to_cells(pending[i][2], w) for i in sure],
-                                            trees=[trees.setdefault(pending[i][0].id, {}) for i in sure]), strict=True):
-        ready[i] = wps
+    # entry does when w_a < 0), which finishes them: their paths are pulled in one batch.
+    pull([e[3] for entries in by_robot.values() for e in (entries if sc.w_a < 0.0 else entries[: sc.K])])
     for rid, entries in by_robot.items():
         top: list[Candidate] = []
         rest: list[Candidate] = []
-        for bound, _fid, cand, _i in entries:
+        for at, (bound, _fid, cand, i) in enumerate(entries):
             if sc.w_a >= 0.0 and len(top) >= sc.K:
                 kth = top[sc.K - 1]
                 if bound + 1e-9 < kth.P:
                     rest.append(cand)
                     continue
+                if not cand.finished and i not in ready:
+                    # it enters, so it is finished: with it, every later entry that may still
+                    # enter (the K-th P only rises) is string-pulled in one batch
+                    pull([e[3] for e in entries[at:] if e[0] + 1e-9 >= kth.P and not e[2].finished and e[3] not in ready])
             top.append(cand)
             top.sort(key=lambda c: (-c.P, c.frontier.id))
         ctx.feasible[rid] = tuple(top + rest)

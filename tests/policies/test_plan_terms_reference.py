@@ -20,7 +20,7 @@ from engine.events.types import TaskSpec
 from engine.policies.config import PolicyConfig, ShortlistConfig
 from engine.policies.field import _COSINES, cosine
 from engine.policies.frontiers import Frontier
-from engine.policies.planning import traversable, wrap_angle
+from engine.policies.planning import flat_to_cells, path_waypoints, traversable, wrap_angle
 from engine.policies.rollouts import path_xy, rollout_poses, rollouts_of
 from engine.policies.shortlists import build_context, directional_prior, directional_priors
 from engine.policies.visibility import vis_grid, visibility
@@ -231,3 +231,43 @@ def test_the_known_box_of_a_writable_grid_follows_its_changes() -> None:
     assert frozen.known_bounds(margin=5) == (0, 10, 0, 12)
     assert OccupancyMap(0.0, 0.0, RES, frozen_array(np.full((4, 4), UNKNOWN, np.int8)), np.zeros((4, 4), np.uint8)).known_bounds() == (0, 4, 0, 4)
     assert traversable(frozen, 0.0).sum() == 4
+
+
+# ------------------------------------------------------------------ the top-K
+
+
+def open_room_state(seed: int) -> MissionState:
+    """An 11 m hall seen from inside, with furniture: a dozen frontiers, four robots."""
+    rng = np.random.default_rng(seed)
+    g = np.full((260, 260), UNKNOWN, dtype=np.int8)
+    g[20:240, 20:240] = FREE
+    for _ in range(30):
+        r, c = (int(v) for v in rng.integers(25, 230, size=2))
+        g[r : r + int(rng.integers(2, 10)), c : c + int(rng.integers(2, 10))] = OCCUPIED
+    seen = np.where(g != UNKNOWN, 1, 0).astype(np.uint8)
+    occ = OccupancyMap(0.0, 0.0, RES, frozen_array(g), frozen_array(seen))
+    starts = [(5.0, 5.0), (7.5, 5.2), (5.2, 7.6), (7.4, 7.4)]
+    robots = tuple(RobotState(f"r{i}", i, Pose(x=x, y=y, yaw=float(rng.uniform(-3, 3)))) for i, (x, y) in enumerate(starts))
+    return MissionState(occupancy=occ, robots=robots, tasks=(TaskState(TaskSpec(id="t0", text="find the bed", target="bed")),))
+
+
+@settings(max_examples=6, deadline=None)
+@given(seed=st.integers(0, 10_000))
+def test_each_shortlist_is_the_top_k_by_P_of_every_feasible_candidate(seed: int) -> None:
+    """Candidates are finished lazily and string-pulled in batches; the shortlist is still
+    the K best of all by ``(-P, id)``, each with the waypoints its path pulls to alone."""
+    state = open_room_state(seed)
+    cfg = PolicyConfig()
+    ctx = build_context(state, cfg, [r.id for r in state.robots])
+    assert ctx is not None and ctx.frontiers
+    occ = state.occupancy
+    assert occ is not None
+    lazy = 0
+    for r in state.robots:
+        feasible = ctx.feasible[r.id]
+        lazy += sum(not c.finished for c in feasible)
+        ranked = sorted(feasible, key=lambda c: (-c.P, c.frontier.id))
+        assert ctx.shortlists[r.id] == tuple(ranked[: cfg.shortlist.K])
+        for c in feasible:
+            assert c.waypoints == path_waypoints(occ, ctx.trav, flat_to_cells(c.path, occ.shape[1]))
+    assert sum(len(ctx.feasible[r.id]) for r in state.robots) > 4 * cfg.shortlist.K
