@@ -12,6 +12,8 @@ platform's float formatting, or on which PNG/zlib build encoded an image. So:
   no row filter (``PNG_OPTIONS``): on these flat synthetic images that is as small as
   level 3 with filters and about four times faster to encode (a millisecond an image was
   a tenth of a bench tick, issue 12); any PNG decodes, so logs written before read as ever.
+  An unfiltered PNG is read with ``zlib`` alone (``decode_plain_png``): reading a log of
+  this version imports no cv2; older logs' filtered PNGs still go through libpng.
 * ``content_digest`` hashes *decoded* content (arrays by dtype, shape and raw bytes),
   never encoder output.
 """
@@ -22,6 +24,7 @@ import base64
 import hashlib
 import json
 import math
+import zlib
 from functools import lru_cache
 from typing import Annotated, Any
 
@@ -115,6 +118,61 @@ def encode_array(arr: np.ndarray, encoding: str | None = None) -> dict[str, Any]
     }
 
 
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+#: PNG colour type -> channels: grey and RGB, the two ``encode_png`` writes
+_PNG_CHANNELS = {0: 1, 2: 3}
+
+
+def decode_plain_png(raw: bytes) -> np.ndarray | None:
+    """The pixels (RGB order) of a PNG as ``encode_png`` writes it, with ``zlib`` alone.
+
+    Why: reading a log decodes every image payload, and importing cv2 for it was a tenth
+    of a first ``corelnav inspect`` (issue 12). Images are written without row filters, so
+    a PNG's pixels are its inflated IDAT data less one filter byte per row. Returns
+    ``None`` for any other PNG (a row filter, interlacing, a palette, another bit depth:
+    libpng reads those); raises ``ValueError`` for a damaged one (a chunk CRC, the zlib
+    stream's checksum or its length disagrees).
+    """
+    if raw[:8] != _PNG_SIGNATURE:
+        return None
+    pos, idat, header = 8, [], None
+    while True:
+        if pos + 12 > len(raw):
+            raise ValueError("corrupt PNG array payload (truncated)")
+        length = int.from_bytes(raw[pos : pos + 4], "big")
+        kind = raw[pos + 4 : pos + 8]
+        end = pos + 8 + length
+        if end + 4 > len(raw) or zlib.crc32(raw[pos + 4 : end]) != int.from_bytes(raw[end : end + 4], "big"):
+            raise ValueError("corrupt PNG array payload (chunk CRC)")
+        if kind == b"IHDR":
+            header = raw[pos + 8 : end]
+        elif kind == b"IDAT":
+            idat.append(raw[pos + 8 : end])
+        elif kind == b"IEND":
+            break
+        pos = end + 4
+    if header is None or len(header) != 13:
+        return None
+    width, height = int.from_bytes(header[0:4], "big"), int.from_bytes(header[4:8], "big")
+    depth, colour, method, filtering, interlace = header[8:13]
+    channels = _PNG_CHANNELS.get(colour)
+    if channels is None or depth not in (8, 16) or method or filtering or interlace:
+        return None
+    stride = width * channels * depth // 8
+    try:
+        data = zlib.decompress(b"".join(idat))
+    except zlib.error:
+        raise ValueError("corrupt PNG array payload (zlib)") from None
+    if len(data) != height * (stride + 1):
+        raise ValueError("corrupt PNG array payload (size)")
+    rows = np.frombuffer(data, np.uint8).reshape(height, stride + 1)
+    if rows[:, 0].any():
+        return None
+    pixels = np.ascontiguousarray(rows[:, 1:])
+    out = pixels.view(">u2").astype(np.uint16) if depth == 16 else pixels
+    return out.reshape((height, width, channels) if channels > 1 else (height, width))
+
+
 def decode_array(obj: Any) -> np.ndarray:
     """Inverse of :func:`encode_array`; also accepts an ndarray (already decoded)."""
     if isinstance(obj, np.ndarray):
@@ -125,14 +183,15 @@ def decode_array(obj: Any) -> np.ndarray:
     shape = tuple(int(s) for s in obj["shape"])
     raw = base64.b64decode(obj["data"], validate=True)
     if obj["encoding"] == "png":
-        import cv2
+        img = decode_plain_png(raw)
+        if img is None:  # a PNG with row filters (or of another kind): libpng reads it
+            import cv2
 
-        flag = cv2.IMREAD_UNCHANGED
-        img = cv2.imdecode(np.frombuffer(raw, np.uint8), flag)
-        if img is None:
-            raise ValueError("corrupt PNG array payload")
-        if img.ndim == 3:
-            img = img[:, :, ::-1]
+            img = cv2.imdecode(np.frombuffer(raw, np.uint8), cv2.IMREAD_UNCHANGED)
+            if img is None:
+                raise ValueError("corrupt PNG array payload")
+            if img.ndim == 3:
+                img = img[:, :, ::-1]
         arr = np.ascontiguousarray(img).astype(dtype.newbyteorder("="), copy=False)
     elif obj["encoding"] == "raw":
         arr = np.frombuffer(raw, dtype=dtype).astype(dtype.newbyteorder("="))

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -124,3 +125,61 @@ def test_the_digest_of_plain_content_is_the_sha256_of_its_canonical_json(value: 
         return canonical_json(v)
 
     assert content_digest(value).hexdigest() == hashlib.sha256(canon(value).encode()).hexdigest()
+
+
+PLAIN = [
+    np.random.default_rng(5).integers(0, 65535, (33, 47)).astype(np.uint16),
+    np.random.default_rng(6).integers(0, 255, (19, 23)).astype(np.uint8),
+    np.random.default_rng(7).integers(0, 255, (21, 17, 3)).astype(np.uint8),
+    np.full((1, 1), 65535, np.uint16),
+]
+
+
+@pytest.mark.parametrize("img", PLAIN, ids=["uint16", "grey", "rgb", "one-pixel"])
+def test_unfiltered_pngs_decode_with_zlib_alone_as_libpng_decodes_them(img: np.ndarray) -> None:
+    """A log's images are read without cv2 (a first ``inspect`` would import it for them);
+    any PNG with row filters still goes to libpng."""
+    import cv2
+
+    from engine.events.codec import PNG_OPTIONS, decode_plain_png, encode_png
+
+    plain = encode_png(img, PNG_OPTIONS)
+    got = decode_plain_png(plain)
+    assert got is not None and got.dtype == img.dtype and got.shape == img.shape and np.array_equal(got, img)
+    ref = cv2.imdecode(np.frombuffer(plain, np.uint8), cv2.IMREAD_UNCHANGED)
+    assert np.array_equal(got, ref[:, :, ::-1] if ref.ndim == 3 else ref)
+    filtered = encode_png(img, (cv2.IMWRITE_PNG_COMPRESSION, 3, cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_PAETH))
+    if img.size > 1:
+        assert decode_plain_png(filtered) is None  # rows with filters: not ours to read
+    assert decode_plain_png(b"GIF89a") is None
+
+
+def test_a_damaged_unfiltered_png_is_an_error_not_other_pixels() -> None:
+    from engine.events.codec import PNG_OPTIONS, decode_plain_png, encode_png
+
+    good = encode_png(np.random.default_rng(8).integers(0, 255, (16, 16)).astype(np.uint8), PNG_OPTIONS)
+    idat = good.index(b"IDAT")
+    flipped = good[: idat + 10] + bytes([good[idat + 10] ^ 0x40]) + good[idat + 11 :]
+    crc_at = idat + 4 + int.from_bytes(good[idat - 4 : idat], "big")  # the IDAT chunk's CRC (libpng rejects a wrong one)
+    bad_crc = good[:crc_at] + bytes([good[crc_at] ^ 0x01]) + good[crc_at + 1 :]
+    for bad in (flipped, bad_crc, good[: idat + 12], good[:-12]):
+        with pytest.raises(ValueError, match="corrupt PNG"):
+            decode_plain_png(bad)
+
+
+def test_reading_a_log_of_this_version_imports_no_cv2(tmp_path: Path) -> None:
+    """Its images are all unfiltered PNGs (older logs' filtered ones still need libpng)."""
+    import subprocess
+    import sys
+
+    from click.testing import CliRunner
+
+    from corelnav.cli import main
+
+    root = Path(__file__).resolve().parents[2]
+    log = tmp_path / "short.mcap"
+    assert CliRunner().invoke(main, ["run", str(root / "missions" / "demo.json"), "--out", str(log), "--ticks", "3"]).exit_code == 0
+    code = ("import sys; from engine.events.log import read_log; events, _ = read_log(sys.argv[1]); "
+            "assert sum(type(e).__name__ == 'FrameObserved' for e in events) >= 2; print('cv2' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code, str(log)], capture_output=True, text=True, check=True, cwd=root)
+    assert out.stdout.strip() == "False"
