@@ -19,7 +19,11 @@ inspect hands the summary to (``corelnav.resident``). The timed processes use a 
 directory of their own (``CORELNAV_CACHE_DIR``), never the user's, and see no server of
 the user's (``CORELNAV_NO_SERVE``).
 
-The log is the golden ``relational-4-no-crossnode`` log (0.4 MB, 200 ticks). Prints its
+The log is the golden ``relational-4-no-crossnode`` log (0.4 MB, 200 ticks), written by an
+older version: its images are PNGs with row filters, which only libpng (OpenCV) reads.
+``inspect_first_current`` is ``inspect_first`` on a log this version writes (a 40-tick
+relational episode recorded at the start), whose unfiltered PNGs decode with ``zlib``
+alone (``engine.events.codec.decode_plain_png``), so no OpenCV is imported. Prints its
 figures as JSON last, with the machine's core count and the sample counts. The timed
 processes cache bytecode (``PYTHONPYCACHEPREFIX``, a temporary folder) even where the
 environment sets ``PYTHONDONTWRITEBYTECODE``, as an installed corelnav would.
@@ -136,10 +140,24 @@ def _served(run: Callable[[], dict[str, object]]) -> dict[str, object]:
         server.wait(timeout=60)
 
 
+def current_log(where: Path) -> Path:
+    """A short log written by this version: a relational episode (hash embedder), 40 ticks."""
+    subprocess.run([str(ENTRY), "episodes", "--suite", "relational", "--episodes", "1", "--seed", "5", "--embedder", "hash", "--out", str(where)],
+                   check=True, capture_output=True, env=ENV, cwd=ROOT, timeout=300)
+    (mission,) = sorted(where.glob("*.json"))
+    log = where / "current.mcap"
+    subprocess.run([str(ENTRY), "run", str(mission), "--out", str(log), "--ticks", "40"], check=True, capture_output=True, env=ENV, cwd=ROOT,
+                   timeout=300)
+    return log
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--samples", type=int, default=10)
     args = ap.parse_args()
+    work = Path(tempfile.mkdtemp(prefix="corelnav-startup-log-"))
+    atexit.register(shutil.rmtree, work, True)
+    current = current_log(work)
     bare = statistics.median(top_level_import_s(["-c", "pass"]) for _ in range(args.samples))
     bare_wall = statistics.median(_wall_s(["-c", "pass"]) for _ in range(args.samples))
     out = {
@@ -147,6 +165,7 @@ def main() -> None:
         "bare_python": {"wall_s_p50": round(bare_wall, 3), "import_s_p50": round(bare, 3)},
         "help": measure([str(ENTRY), "--help"], args.samples, bare),
         "inspect_first": measure([str(ENTRY), "inspect", str(LOG)], args.samples, bare, before=_no_summaries),
+        "inspect_first_current": measure([str(ENTRY), "inspect", str(current)], args.samples, bare, before=_no_summaries),
         "inspect_again": measure([str(ENTRY), "inspect", str(LOG)], args.samples, bare),
         "inspect_first_served": _served(lambda: measure([str(ENTRY), "inspect", str(LOG)], args.samples, bare, before=_no_summaries,
                                                         env=SERVED_ENV)),
