@@ -11,9 +11,16 @@ per policy call, every tick and round of each episode. The episode generator mak
 of at most four; an eight-robot team is a four-robot episode with four more robots started
 in the free cells nearest to the first four (``extend_team``).
 
-Then, for each team size, ``decide`` is timed once on every recorded state (after a
-warm-up), with ``time.perf_counter``: p50/p90/p99/max in ms. Each re-decision is checked
-against the decision the run recorded (``decisions_match``). Also reported:
+Then, for each team size, ``decide`` is timed on every recorded state (after a warm-up),
+with ``time.perf_counter``, in ``--repeats`` passes over all the states in the episodes'
+order (3 by default; a state's timings never follow each other): p50/p90/p99/max in ms of
+each state's median timing. Why the median: this virtual machine stalls now and then for
+a few milliseconds (its host's load), and with ~330 states a p99 is the fourth-slowest
+state, so one pass's p99 moved by half from run to run of the same code. The first pass
+alone is reported too (``single``: every state timed once, the figure of earlier
+versions), and ``meets_target`` / ``single_meets_target`` judge both. Each re-decision of
+the first pass is checked against the decision the run recorded (``decisions_match``).
+Also reported:
 
 * ``phases``: where ``decide`` spends its time, summed over the samples (the policy's
   stages, and inside exploration the shortlists and the joint assignment);
@@ -29,7 +36,7 @@ the N hottest functions of ``decide`` (cProfile, cumulative and own time) per te
 Targets (issue 12): p99 <= 50 ms for 1-4 robots, <= 150 ms for 8.
 
     .venv/bin/python benchmarks/planning.py [--samples 200] [--ticks 100] [--teams 1,2,4,8]
-                                            [--profile 25] [--quick]
+                                            [--repeats 3] [--profile 25] [--quick]
 """
 
 from __future__ import annotations
@@ -200,19 +207,33 @@ def percentile(sorted_ms: Sequence[float], q: float) -> float:
     return sorted_ms[min(len(sorted_ms) - 1, max(0, int(math.ceil(q * len(sorted_ms))) - 1))]
 
 
-def time_decide(samples: Sequence[Sample], warmup: int) -> tuple[list[float], int]:
-    """Milliseconds of ``decide`` per sample (a fresh policy, warmed up); matching decisions."""
+def time_decide(samples: Sequence[Sample], warmup: int, repeats: int = 1) -> tuple[list[list[float]], int]:
+    """Milliseconds of ``decide`` per sample, one list per pass (a fresh policy, warmed up),
+    and how many decisions of the first pass match the recorded ones.
+
+    Each pass times every sample once, in the episodes' order (as the runtime met them), so
+    a sample's repeated timings never follow each other with its own data in the caches.
+    """
     policy = make_policy("corelnav")
     for s in samples[:: max(1, len(samples) // max(1, warmup))][:warmup]:
         policy.decide(s.state)
-    times: list[float] = []
+    passes: list[list[float]] = []
     same = 0
-    for s in samples:
-        t = time.perf_counter()
-        d = policy.decide(s.state)
-        times.append((time.perf_counter() - t) * 1000.0)
-        same += _canon(d.events) == s.recorded
-    return times, same
+    for k in range(max(1, repeats)):
+        times: list[float] = []
+        for s in samples:
+            t = time.perf_counter()
+            d = policy.decide(s.state)
+            times.append((time.perf_counter() - t) * 1000.0)
+            if k == 0:
+                same += _canon(d.events) == s.recorded
+        passes.append(times)
+    return passes, same
+
+
+def per_sample_median(passes: Sequence[Sequence[float]]) -> list[float]:
+    """Each sample's median over the passes (the VM's momentary stalls fall out)."""
+    return [statistics.median(ts) for ts in zip(*passes, strict=True)]
 
 
 def summary(times: Sequence[float]) -> dict[str, Any]:
@@ -419,6 +440,7 @@ def main() -> None:
     ap.add_argument("--teams", default="1,2,4,8", help="team sizes, comma-separated")
     ap.add_argument("--max-episodes", type=int, default=12, help="episodes per team size at most")
     ap.add_argument("--warmup", type=int, default=5)
+    ap.add_argument("--repeats", type=int, default=3, help="timings per call (passes over all calls); figures: each call's median")
     ap.add_argument("--profile", type=int, default=0, metavar="N", help="print the N hottest functions of decide")
     ap.add_argument("--no-gap", action="store_true", help="skip the optimality-gap report")
     ap.add_argument("--quick", action="store_true", help="smoke run: 20 samples, 15 ticks, teams 1 and 2")
@@ -431,16 +453,19 @@ def main() -> None:
                               "ticks_max": args.ticks, "robots": {}, "phases_ms": {}, "optimality_gap": {}, "episode_digest": {}}
     for n in teams:
         rec = record(n, args.samples, args.ticks, args.max_episodes)
-        times, same = time_decide(rec.samples, args.warmup)
-        s = summary(times)
-        s.update({"episodes": len(rec.episodes), "ticks": sum(e["ticks"] for e in rec.episodes), "decisions_match": same,
+        passes, same = time_decide(rec.samples, args.warmup, args.repeats)
+        s = summary(per_sample_median(passes))
+        single = summary(passes[0])
+        s.update({"repeats": len(passes), "single": {k: single[k] for k in ("p50_ms", "p90_ms", "p99_ms", "max_ms")},
+                  "episodes": len(rec.episodes), "ticks": sum(e["ticks"] for e in rec.episodes), "decisions_match": same,
                   "generate_s": round(rec.generate_s, 1), "target_p99_ms": TARGET_P99_MS.get(n),
-                  "meets_target": n in TARGET_P99_MS and s["p99_ms"] <= TARGET_P99_MS[n]})
+                  "meets_target": n in TARGET_P99_MS and s["p99_ms"] <= TARGET_P99_MS[n],
+                  "single_meets_target": n in TARGET_P99_MS and single["p99_ms"] <= TARGET_P99_MS[n]})
         result["robots"][str(n)] = s
         result["episode_digest"][str(n)] = hashlib.sha256("".join(e["digest"] for e in rec.episodes).encode()).hexdigest()[:16]
         print(f"{n} robot(s): {s['n']} calls from {s['episodes']} episodes ({s['ticks']} ticks, recorded in {s['generate_s']} s): "
-              f"p50 {s['p50_ms']} p90 {s['p90_ms']} p99 {s['p99_ms']} max {s['max_ms']} ms; "
-              f"{same}/{s['n']} decisions as recorded", file=sys.stderr)
+              f"p50 {s['p50_ms']} p90 {s['p90_ms']} p99 {s['p99_ms']} max {s['max_ms']} ms (median of {len(passes)} timings per call; "
+              f"the first alone: p99 {single['p99_ms']} max {single['max_ms']} ms); {same}/{s['n']} decisions as recorded", file=sys.stderr)
         result["phases_ms"][str(n)] = phases(rec.samples)
         top = ", ".join(f"{k} {v}" for k, v in list(result["phases_ms"][str(n)].items())[:6])
         print(f"  phases (ms, summed over the calls): {top}", file=sys.stderr)

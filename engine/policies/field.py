@@ -131,15 +131,20 @@ def _describe(state: MissionState, radius: float, most: int) -> dict[int, str]:
     cats = [state.instances[j].category for j in ids]
     xy = np.array([instance_xy(state, j) for j in ids], dtype=np.float64)
     dist = np.round(np.hypot(xy[:, None, 0] - xy[None, :, 0], xy[:, None, 1] - xy[None, :, 1]), 6)
-    out: dict[int, str] = {}
-    for i, jid in enumerate(ids):
-        near = sorted((float(dist[i, k]), cats[k]) for k in np.flatnonzero(dist[i] <= radius) if k != i and cats[k] != cats[i])
-        names: list[str] = []
-        for _, cat in near:
-            if cat not in names and len(names) < most:
-                names.append(cat)
-        out[jid] = f"{cats[i]} near {', '.join(sorted(names))}" if names else cats[i]
-    return out
+    # every (instance, neighbour) pair within the radius and of another category, ordered
+    # by instance, then distance, then category name (its rank among the names: the order
+    # of sorting (distance, name) pairs), all pairs in one sort
+    names_sorted = sorted(set(cats))
+    rank = np.array([names_sorted.index(c) for c in cats], dtype=np.int64)
+    ii, kk = np.nonzero((dist <= radius) & (rank[:, None] != rank[None, :]))
+    order = np.lexsort((rank[kk], dist[ii, kk], ii))
+    near: list[list[str]] = [[] for _ in ids]
+    for i, k in zip(ii[order].tolist(), kk[order].tolist(), strict=True):
+        names = near[i]
+        cat = cats[k]
+        if len(names) < most and cat not in names:
+            names.append(cat)
+    return {jid: f"{cats[i]} near {', '.join(sorted(near[i]))}" if near[i] else cats[i] for i, jid in enumerate(ids)}
 
 
 def instance_description(state: MissionState, inst_id: int, radius: float = 2.0, most: int = 3) -> str:

@@ -6,6 +6,8 @@ import math
 from dataclasses import replace
 
 import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from engine.events.base import Pose
 from engine.events.types import TaskSpec
@@ -128,3 +130,34 @@ def test_field_peaks_at_relevant_instance_and_is_zero_off_free_space() -> None:
 def test_proposal_scores() -> None:
     s = make_state()
     assert math.isclose(proposal_scores(s, s.tasks[0])[0], 1 / math.sqrt(2))
+
+
+def reference_descriptions(state: MissionState, radius: float, most: int) -> dict[int, str]:
+    """``d_j`` one instance at a time: its neighbours within ``radius`` (centres, rounded to
+    a micrometre) of other categories by (distance, name), the first ``most`` distinct names
+    in alphabetical order."""
+    out = {}
+    for j, rec in state.instances.items():
+        cj = rec.center
+        near = sorted((round(math.hypot(o.center[0] - cj[0], o.center[1] - cj[1]), 6), o.category) for k, o in state.instances.items()
+                      if k != j and o.category != rec.category and round(math.hypot(o.center[0] - cj[0], o.center[1] - cj[1]), 6) <= radius)
+        names: list[str] = []
+        for _, cat in near:
+            if cat not in names and len(names) < most:
+                names.append(cat)
+        out[j] = f"{rec.category} near {', '.join(sorted(names))}" if names else rec.category
+    return out
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 100_000), n=st.integers(0, 25), most=st.integers(0, 4))
+def test_instance_descriptions_of_all_instances_at_once_are_each_ones_definition(seed: int, n: int, most: int) -> None:
+    rng = np.random.default_rng(seed)
+    cats = ["bed", "lamp", "sofa", "tv", "chair", "table"]
+    # coarse positions, so that equal distances (and equal categories at them) are common
+    pts = rng.integers(0, 8, size=(n, 2)) * 0.5
+    instances = {int(k) + 3: inst(int(k) + 3, cats[int(rng.integers(0, len(cats)))], float(x), float(y)) for k, (x, y) in enumerate(pts)}
+    s = replace(make_state(), instances=instances)
+    from engine.policies.field import _describe
+
+    assert _describe(s, 2.0, most) == reference_descriptions(s, 2.0, most)
