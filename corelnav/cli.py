@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import sys
 import time
 from collections import Counter
@@ -30,6 +31,12 @@ if TYPE_CHECKING:
 # loads none of them, and no command loads what only another needs (an optional extra
 # above all; see corelnav/extras.py and tests/packaging). The same for the live viewer:
 # ``--view`` is defined by corelnav.viz.view_option, corelnav.viz.live loads in ``run``.
+
+# The first model pydantic builds makes it read the entry points of every installed
+# distribution, looking for pydantic plugins (about 12 ms with torch and the rest
+# installed, a twentieth of a first ``inspect``'s imports, issue 12); corelnav uses none.
+# Set PYDANTIC_DISABLE_PLUGINS yourself (to anything, even empty) to have them loaded.
+os.environ.setdefault("PYDANTIC_DISABLE_PLUGINS", "__all__")
 
 LOG_FORMAT = "%(asctime)s %(levelname)s %(name)s: %(message)s"
 _LEVELS = (logging.WARNING, logging.INFO, logging.DEBUG)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import importlib
 import json
 import logging
+import os
 import subprocess
 import sys
 import typing
@@ -75,6 +76,31 @@ def test_help_does_not_pay_for_the_version_lookup() -> None:
     for args, want in ((["--help"], "[]"), (["--version"], "['engine.version', 'importlib.metadata']")):
         p = subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True, cwd=ROOT, timeout=60)
         assert p.stderr.strip().splitlines()[-1] == want, (args, p.stderr)
+
+
+def test_the_command_line_skips_pydantic_plugin_discovery_unless_told_otherwise(tmp_path: Path) -> None:
+    """Reading a log builds pydantic models; the first build would read the entry points of
+    every installed distribution (pydantic plugins: corelnav uses none). A value the user
+    set, even an empty one (plugins on), is kept."""
+    golden = ROOT / "tests" / "golden" / "relational-4-no-crossnode.mcap"
+    code = (
+        "import importlib.metadata as md, os, sys\n"
+        "scans = []\n"
+        "real = md.entry_points\n"
+        "md.entry_points = lambda *a, **k: (scans.append(1), real(*a, **k))[1]\n"
+        "from corelnav.cli import main\n"
+        "try:\n"
+        "    main(['inspect', sys.argv[1]], prog_name='corelnav')\n"
+        "except SystemExit:\n"
+        "    pass\n"
+        "print(repr(os.environ.get('PYDANTIC_DISABLE_PLUGINS')), len(scans) > 0, file=sys.stderr)\n"
+    )
+    base = {k: v for k, v in os.environ.items() if k != "PYDANTIC_DISABLE_PLUGINS"}
+    base.update(CORELNAV_NO_SERVE="1")
+    for i, (env, want) in enumerate(((base, "'__all__' False"), ({**base, "PYDANTIC_DISABLE_PLUGINS": ""}, "'' True"))):
+        env = {**env, "CORELNAV_CACHE_DIR": str(tmp_path / str(i))}  # no summary cached: the log is read
+        p = subprocess.run([sys.executable, "-c", code, str(golden)], capture_output=True, text=True, cwd=ROOT, timeout=60, env=env)
+        assert p.stderr.strip().splitlines()[-1] == want, p.stderr
 
 
 # --------------------------------------------------------------------------- choices
