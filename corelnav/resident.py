@@ -36,16 +36,18 @@ import io
 import json
 import os
 import signal
-import socket
 import struct
 import sys
 import traceback
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from types import FrameType
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from engine import usercache
+
+if TYPE_CHECKING:
+    import socket
 
 SOCKET_ENV = "CORELNAV_SERVE_SOCKET"
 NO_SERVE_ENV = "CORELNAV_NO_SERVE"
@@ -69,6 +71,8 @@ def socket_path() -> Path:
 
 def _peer(conn: socket.socket) -> tuple[int, int]:
     """The other end's pid and uid (Linux ``SO_PEERCRED``)."""
+    import socket
+
     pid, uid, _gid = _PEERCRED.unpack(conn.getsockopt(socket.SOL_SOCKET, socket.SO_PEERCRED, _PEERCRED.size))
     return pid, uid
 
@@ -91,10 +95,14 @@ def _receive(stream: io.BufferedReader) -> dict[str, Any] | None:
 def hand_over(argv: list[str]) -> int | None:
     """Run ``corelnav ARGV`` in a server of this user that runs this code; its exit code, or
     None where there is none (then the caller runs the command itself)."""
-    if SERVING or os.environ.get(NO_SERVE_ENV) or not hasattr(socket, "SO_PEERCRED"):
+    if SERVING or os.environ.get(NO_SERVE_ENV):
         return None
     path = socket_path()
-    if not path.exists():
+    if not path.exists():  # no server: the common case pays no socket import
+        return None
+    import socket
+
+    if not hasattr(socket, "SO_PEERCRED"):
         return None
     from corelnav.fingerprint import source_fingerprint
 
@@ -154,6 +162,8 @@ def preload() -> None:
 
 
 def _listen(path: Path) -> socket.socket:
+    import socket
+
     if not hasattr(socket, "SO_PEERCRED"):
         raise ServeError("corelnav serve needs Linux (SO_PEERCRED: it checks that a client is this user)")
     if path.exists():

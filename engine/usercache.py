@@ -19,7 +19,6 @@ import hashlib
 import hmac
 import os
 import secrets
-import tempfile
 from pathlib import Path
 
 #: the MAC secret's location (override for tests and shared setups)
@@ -76,6 +75,8 @@ def mac(key: bytes, body: bytes) -> bytes:
 
 def write_atomic(path: Path, data: bytes) -> None:
     """Write ``data`` to ``path`` so that a reader sees the old file or the new one, never half."""
+    import tempfile  # local: with shutil, lzma and bz2 it is a few ms of every command's start
+
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-")
     try:
         with os.fdopen(fd, "wb") as f:
