@@ -121,6 +121,8 @@ def encode_array(arr: np.ndarray, encoding: str | None = None) -> dict[str, Any]
 _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 #: PNG colour type -> channels: grey and RGB, the two ``encode_png`` writes
 _PNG_CHANNELS = {0: 1, 2: 3}
+#: rows inflated at a time by ``decode_plain_png`` before their filter bytes are checked
+_PNG_ROWS_PER_BLOCK = 8
 
 
 def decode_plain_png(raw: bytes) -> np.ndarray | None:
@@ -130,10 +132,15 @@ def decode_plain_png(raw: bytes) -> np.ndarray | None:
     of a first ``corelnav inspect`` (issue 12). Images are written without row filters, so
     a PNG's pixels are its inflated IDAT data less one filter byte per row. Returns
     ``None`` for any other PNG (a row filter, interlacing, a palette, another bit depth:
-    libpng reads those); raises ``ValueError`` for a damaged one (a chunk CRC, the zlib
-    stream's checksum or its length disagrees).
+    libpng reads those), at once for one whose zlib stream was not compressed at the
+    fastest level (older logs' PNGs: level 3, with filters); raises ``ValueError`` for a
+    damaged one (a chunk CRC, the zlib stream's checksum or its length disagrees).
     """
     if raw[:8] != _PNG_SIGNATURE:
+        return None
+    if raw[37:41] == b"IDAT" and len(raw) > 42 and raw[42] & 0xC0:
+        # the zlib stream after IHDR says it was not compressed at the fastest level, as
+        # encode_png compresses: an older log's PNG, with row filters; libpng reads it
         return None
     pos, idat, header = 8, [], None
     while True:
@@ -159,16 +166,29 @@ def decode_plain_png(raw: bytes) -> np.ndarray | None:
     if channels is None or depth not in (8, 16) or method or filtering or interlace:
         return None
     stride = width * channels * depth // 8
+    row = stride + 1
+    parts: list[bytes] = []
     try:
-        data = zlib.decompress(b"".join(idat))
+        inflate = zlib.decompressobj()
+        tail = b"".join(idat)
+        # a few rows at a time, each block's filter bytes checked: a PNG with row filters
+        # (older logs) leaves at its first filtered row, before inflating the rest, which
+        # libpng then inflates again
+        for first in range(0, height, _PNG_ROWS_PER_BLOCK):
+            block = inflate.decompress(tail, min(_PNG_ROWS_PER_BLOCK, height - first) * row)
+            tail = inflate.unconsumed_tail
+            if len(block) % row:
+                raise ValueError("corrupt PNG array payload (size)")
+            if block[::row].strip(b"\x00"):  # a row filter byte other than 0 (None)
+                return None
+            parts.append(block)
+        rest = inflate.decompress(tail) + inflate.flush()
     except zlib.error:
         raise ValueError("corrupt PNG array payload (zlib)") from None
-    if len(data) != height * (stride + 1):
+    if rest or not inflate.eof or sum(len(p) for p in parts) != height * row:
         raise ValueError("corrupt PNG array payload (size)")
-    rows = np.frombuffer(data, np.uint8).reshape(height, stride + 1)
-    if rows[:, 0].any():
-        return None
-    pixels = np.ascontiguousarray(rows[:, 1:])
+    pixels = np.frombuffer(b"".join(parts), np.uint8).reshape(height, row)[:, 1:]
+    pixels = np.ascontiguousarray(pixels)
     out = pixels.view(">u2").astype(np.uint16) if depth == 16 else pixels
     return out.reshape((height, width, channels) if channels > 1 else (height, width))
 

@@ -139,6 +139,8 @@ PLAIN = [
 def test_unfiltered_pngs_decode_with_zlib_alone_as_libpng_decodes_them(img: np.ndarray) -> None:
     """A log's images are read without cv2 (a first ``inspect`` would import it for them);
     any PNG with row filters still goes to libpng."""
+    import base64
+
     import cv2
 
     from engine.events.codec import PNG_OPTIONS, decode_plain_png, encode_png
@@ -148,9 +150,16 @@ def test_unfiltered_pngs_decode_with_zlib_alone_as_libpng_decodes_them(img: np.n
     assert got is not None and got.dtype == img.dtype and got.shape == img.shape and np.array_equal(got, img)
     ref = cv2.imdecode(np.frombuffer(plain, np.uint8), cv2.IMREAD_UNCHANGED)
     assert np.array_equal(got, ref[:, :, ::-1] if ref.ndim == 3 else ref)
-    filtered = encode_png(img, (cv2.IMWRITE_PNG_COMPRESSION, 3, cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_PAETH))
+    filtered = encode_png(img, (cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_PAETH))
     if img.size > 1:
         assert decode_plain_png(filtered) is None  # rows with filters: not ours to read
+    # compressed at another level (an older log's PNG): left to libpng before any parsing
+    older = encode_png(img, (cv2.IMWRITE_PNG_COMPRESSION, 3, cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_NONE))
+    assert decode_plain_png(older) is None
+    for png in (filtered, older):
+        back = decode_array({"dtype": img.dtype.str.lstrip("<>|="), "shape": list(img.shape), "encoding": "png",
+                             "data": base64.b64encode(png).decode()})
+        assert np.array_equal(back, img)
     assert decode_plain_png(b"GIF89a") is None
 
 
