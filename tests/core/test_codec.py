@@ -187,7 +187,10 @@ def test_reading_a_log_of_this_version_imports_no_cv2(tmp_path: Path) -> None:
 
     root = Path(__file__).resolve().parents[2]
     log = tmp_path / "short.mcap"
-    assert CliRunner().invoke(main, ["run", str(root / "missions" / "demo.json"), "--out", str(log), "--ticks", "3"]).exit_code == 0
+    made = CliRunner().invoke(main, ["episodes", "--suite", "mixed", "--episodes", "1", "--seed", "2", "--embedder", "hash", "--out", str(tmp_path)])
+    assert made.exit_code == 0, made.output
+    (mission,) = tmp_path.glob("*.json")
+    assert CliRunner().invoke(main, ["run", str(mission), "--out", str(log), "--ticks", "3"]).exit_code == 0
     code = ("import sys; from engine.events.log import read_log; events, _ = read_log(sys.argv[1]); "
             "assert sum(type(e).__name__ == 'FrameObserved' for e in events) >= 2; print('cv2' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code, str(log)], capture_output=True, text=True, check=True, cwd=root)
