@@ -158,7 +158,12 @@ def reference_prior(node: tuple[float, float, dict[int, tuple[int, ...]]], a: di
         return 0.0
     theta = math.atan2(f.xy[1] - y, f.xy[0] - x)
     sig = math.radians(sigma_deg)
-    terms = [max(0.0, a.get(j, 0.0)) * math.exp(-(wrap_angle(theta - math.radians(yaw)) ** 2) / (2.0 * sig * sig)) for j, yaws in sectors.items() for yaw in yaws]
+    terms = []
+    for j, yaws in sectors.items():
+        for yaw in yaws:
+            d = wrap_angle(theta - math.radians(yaw))
+            # d * d, not d ** 2: pow() may round the square the other way in the last bit
+            terms.append(max(0.0, a.get(j, 0.0)) * math.exp(-(d * d) / (2.0 * sig * sig)))
     return max([0.0, *terms])
 
 

@@ -232,7 +232,8 @@ def test_a_robot_killed_and_restarted_is_faulted_replaced_and_rejoins(tmp_path: 
         r1.kill()
     events, _ = read_log(out)
     status = [(e.robot, e.status, e.tick) for e in events if isinstance(e, RobotStatusChanged)]
-    assert [(r, s) for r, s, _ in status] == [("r1", "faulted"), ("r1", "reconnected")], status
+    # on a failure, the restarted robot's own account (it failed once in a full CI run)
+    assert [(r, s) for r, s, _ in status] == [("r1", "faulted"), ("r1", "reconnected")], (status, marks, r1.err_path.read_text()[-3000:])
     fault_tick, back_tick = status[0][2], status[1][2]
     assert marks["killed"] < fault_tick <= marks["killed"] + 3  # within the fault timeout, by ticks of up to 3 s
     assert back_tick > marks["restarted"]
