@@ -8,7 +8,7 @@ Eq. 3::
     P_i(f)   = w_u Ḡ_i(f) + max_tau E^tau_i(f) - w_a Ā_i(f) - w_h R̄_i(f)
 
 ``Gamma_i(f)``: ``rollout_samples`` poses along the last ``rollout_len_m`` of robot
-``i``'s path to ``f`` (heading = local travel direction, ``rollout_poses``), plus the
+``i``'s path to ``f`` (heading = local travel direction, ``rollouts_of``), plus the
 terminal pose ``Gamma_i^end(f)`` reached by continuing ``rollout_extend_m`` past ``f``
 along the frontier's outward normal, truncated before the first occupied cell
 (``terminal_pose``). Paths come from a Dijkstra predecessor row (``walk_paths``).
@@ -40,37 +40,17 @@ def terminal_pose(occ: OccupancyMap, f: Frontier, extend_m: float) -> tuple[floa
     return (x, y, math.atan2(ny, nx))
 
 
-def rollout_poses(xy: np.ndarray, f: Frontier, cfg: ShortlistConfig) -> list[tuple[float, float, float]]:
-    """Poses sampled along the last ``rollout_len_m`` of the path ``xy`` (K, 2) to ``f``."""
-    if xy.shape[0] < 2:
-        return [(f.xy[0], f.xy[1], math.atan2(f.normal[1], f.normal[0]))]
-    seg = np.hypot(np.diff(xy[:, 0]), np.diff(xy[:, 1]))
-    cum = np.concatenate(([0.0], np.cumsum(seg)))
-    total = float(cum[-1])
-    out = []
-    ns = cfg.rollout_samples
-    # the arc positions of all samples, then both lookups in one searchsorted each (the
-    # same float expressions elementwise as one sample at a time, so the same indices)
-    s = [max(0.0, total - cfg.rollout_len_m * (1.0 - k / ns)) for k in range(1, ns + 1)]
-    keys = np.array([[v - 1e-9 for v in s], [v - 0.3 - 1e-9 for v in s]])
-    found = np.searchsorted(cum, keys.reshape(-1)).tolist()
-    last = xy.shape[0] - 1
-    pts = xy.tolist()
-    for k in range(ns):
-        i = min(found[k], last)
-        j = max(0, found[ns + k])
-        j = min(j, i - 1) if i > 0 else 0
-        dx, dy = pts[i][0] - pts[j][0], pts[i][1] - pts[j][1]
-        yaw = math.atan2(dy, dx) if (dx or dy) else math.atan2(f.normal[1], f.normal[0])
-        out.append((pts[i][0], pts[i][1], yaw))
-    return out
-
-
 def rollouts_of(occ: OccupancyMap, paths: Sequence[np.ndarray], goals: Sequence[Frontier], cfg: ShortlistConfig) -> list[list[tuple[float, float, float]]]:
-    """``rollout_poses(path_xy(occ, paths[i]), goals[i], cfg)`` for every ``i``, in one numpy pass.
+    """The rollout poses of each path ``paths[i]`` (full-grid flat indices) to ``goals[i]``.
 
-    Why: a plan rolls out a few dozen candidate paths, and one path at a time was mostly
-    numpy's per-call overhead. The paths (full-grid flat indices) are padded to one
+    A path's poses: ``rollout_samples`` arc positions ``s_k = max(0, L - len (1 - k/n))``
+    (``L`` its length), each at the first cell whose running length reaches ``s_k``, heading
+    from the first cell 0.3 m of arc before it (the goal's normal where the two coincide);
+    a path of one cell stands at the goal, facing its normal.
+
+    Why all at once: a plan rolls out a few dozen candidate paths, and one path at a time
+    was mostly numpy's per-call overhead (``tests/policies/test_plan_terms_reference.py``
+    keeps the one-path definition and checks every pose against it). The paths (full-grid flat indices) are padded to one
     length with their last cell, so a padded row's segment lengths are 0 and its
     running sums stay at the path's length (the same sequential sums as one row alone);
     ``searchsorted`` on a nondecreasing row is the count of its entries below the key,
@@ -117,12 +97,6 @@ def rollouts_of(occ: OccupancyMap, paths: Sequence[np.ndarray], goals: Sequence[
             poses.append((xi[row][k], yi[row][k], yaw))
         out[i] = poses
     return out
-
-
-def path_xy(occ: OccupancyMap, flat: np.ndarray) -> np.ndarray:
-    """Cell centres (K, 2) of full-grid flat indices."""
-    w = occ.shape[1]
-    return np.stack([occ.origin_x + (flat % w + 0.5) * occ.resolution, occ.origin_y + (flat // w + 0.5) * occ.resolution], axis=1)
 
 
 def walk_paths(pred: np.ndarray, goals: np.ndarray, source: int) -> list[np.ndarray]:

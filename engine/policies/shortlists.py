@@ -205,9 +205,9 @@ def latest_node_pose(state: MissionState, robot: str) -> tuple[float, float, dic
     return (best.pose.x, best.pose.y, best.sector_map())
 
 
-def _sector_terms(node: tuple[float, float, dict[int, tuple[int, ...]]], a: dict[int, float]) -> list[tuple[float, list[float]]]:
+def _sector_terms(sectors: dict[int, tuple[int, ...]], a: dict[int, float]) -> list[tuple[float, list[float]]]:
     """``(a_j, sector yaws in radians)`` of the node's instances with ``a_j > 0``, largest ``a_j`` first."""
-    terms = [(aj, [math.radians(yaw) for yaw in yaws]) for jid, yaws in sorted(node[2].items()) if (aj := a.get(jid, 0.0)) > 0.0]
+    terms = [(aj, [math.radians(yaw) for yaw in yaws]) for jid, yaws in sorted(sectors.items()) if (aj := a.get(jid, 0.0)) > 0.0]
     terms.sort(key=lambda t: -t[0])
     return terms
 
@@ -226,8 +226,8 @@ def directional_priors(node: tuple[float, float, dict[int, tuple[int, ...]]] | N
     """
     if node is None:
         return [0.0] * len(goals)
-    x, y, _sectors = node
-    terms = _sector_terms(node, a)
+    x, y, sectors = node
+    terms = _sector_terms(sectors, a)
     sig = math.radians(sigma_deg)
     den = 2.0 * sig * sig
     out: list[float] = []

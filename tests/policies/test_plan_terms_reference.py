@@ -21,7 +21,7 @@ from engine.policies.config import PolicyConfig, ShortlistConfig
 from engine.policies.field import _COSINES, cosine
 from engine.policies.frontiers import Frontier
 from engine.policies.planning import flat_to_cells, path_waypoints, traversable, wrap_angle
-from engine.policies.rollouts import path_xy, rollout_poses, rollouts_of
+from engine.policies.rollouts import rollouts_of
 from engine.policies.shortlists import build_context, directional_prior, directional_priors
 from engine.policies.visibility import vis_grid, visibility
 from engine.reducers.state import (
@@ -124,6 +124,29 @@ def test_visibility_of_many_poses_is_each_pose_ray_by_ray(seed: int, factor: int
 # ------------------------------------------------------------------ Gamma_i(f)
 
 
+def reference_rollout(occ: OccupancyMap, flat: np.ndarray, f: Frontier, cfg: ShortlistConfig) -> list[tuple[float, float, float]]:
+    """``Gamma_i(f)`` of one path, one sample at a time: the poses at ``rollout_samples`` arc
+    positions along its last ``rollout_len_m``, heading from 0.3 m of arc before each."""
+    w = occ.shape[1]
+    xy = np.stack([occ.origin_x + (flat % w + 0.5) * occ.resolution, occ.origin_y + (flat // w + 0.5) * occ.resolution], axis=1)
+    if xy.shape[0] < 2:
+        return [(f.xy[0], f.xy[1], math.atan2(f.normal[1], f.normal[0]))]
+    cum = np.concatenate(([0.0], np.cumsum(np.hypot(np.diff(xy[:, 0]), np.diff(xy[:, 1])))))
+    total = float(cum[-1])
+    ns = cfg.rollout_samples
+    pts = xy.tolist()
+    out = []
+    for k in range(1, ns + 1):
+        s = max(0.0, total - cfg.rollout_len_m * (1.0 - k / ns))
+        i = min(int(np.searchsorted(cum, s - 1e-9)), xy.shape[0] - 1)
+        j = max(0, int(np.searchsorted(cum, s - 0.3 - 1e-9)))
+        j = min(j, i - 1) if i > 0 else 0
+        dx, dy = pts[i][0] - pts[j][0], pts[i][1] - pts[j][1]
+        yaw = math.atan2(dy, dx) if (dx or dy) else math.atan2(f.normal[1], f.normal[0])
+        out.append((pts[i][0], pts[i][1], yaw))
+    return out
+
+
 def a_frontier(rng: np.random.Generator) -> Frontier:
     a = float(rng.uniform(-math.pi, math.pi))
     return Frontier(0, (3, 4), (float(rng.uniform(0, 2)), float(rng.uniform(0, 2))), 5, (math.cos(a), math.sin(a)))
@@ -145,7 +168,7 @@ def test_rollouts_of_many_paths_are_each_path_alone(seed: int, n: int) -> None:
         paths.append((cells[:, 0] * w + cells[:, 1]).astype(np.int64))
         goals.append(a_frontier(rng))
     got = rollouts_of(occ, paths, goals, cfg)
-    assert got == [rollout_poses(path_xy(occ, p), f, cfg) for p, f in zip(paths, goals, strict=True)]
+    assert got == [reference_rollout(occ, p, f, cfg) for p, f in zip(paths, goals, strict=True)]
 
 
 # ------------------------------------------------------------------ D^tau_i(f)
