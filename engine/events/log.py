@@ -11,10 +11,12 @@ Writer
     record; the full mission and policy config are in ``MissionStarted``.
 
 Reader
-    ``read_log`` uses the indexed path for complete files and falls back to a
-    streaming recovery path for files cut off by a crash (or corrupted): it returns
-    every event of the complete chunks and a ``LogReport`` saying how many bytes were
-    lost. It raises ``LogError`` (one clear line) only when nothing of the file is an
+    ``read_log`` reads an intact file with ``engine.events.rawlog`` (the records walked
+    with ``struct``, every chunk's CRC and the summary's checked: the mcap library is
+    not imported, a fifteenth of a first ``corelnav inspect``, issue 12). Any other file
+    goes to the mcap library: its indexed reader, and where that fails a streaming
+    recovery path for files cut off by a crash (or corrupted), which returns every event
+    of the complete chunks and a ``LogReport`` saying how many bytes were lost. It raises ``LogError`` (one clear line) only when nothing of the file is an
     MCAP log (missing, empty, wrong magic).
 """
 
@@ -27,19 +29,18 @@ from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from functools import cache
 from pathlib import Path
-from typing import IO, Any, Literal
+from typing import IO, TYPE_CHECKING, Any, Literal
 
-from mcap.exceptions import McapError
-from mcap.reader import make_reader
-from mcap.records import Channel, Chunk, DataEnd, Footer, Message, Schema
-from mcap.stream_reader import StreamReader, breakup_chunk
 from pydantic import ValidationError
 
 from engine.events.base import Event
-from engine.events.rawlog import RawMessage, raw_digest_update
+from engine.events.rawlog import RawMessage, raw_digest_update, read_raw
 from engine.events.types import EVENT_BY_NAME, validate_event
 from engine.events.upcast import SchemaVersionError, upcast
 from engine.outputs import AtomicOutput
+
+if TYPE_CHECKING:
+    from mcap.records import Channel, Message
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 TOPIC_PREFIX = "/corelnav/"
@@ -239,7 +240,23 @@ def _check_header(path: Path) -> int:
 Stamped = tuple[Event, int, int]
 
 
+def _intact(path: Path, report: LogReport) -> list[Stamped] | None:
+    """The events of an intact file (``rawlog.read_raw``), or None: then the mcap library
+    reads it and says what is wrong (a file this reader refuses, or a message that does
+    not decode, is read again there, so the report is the one it always was)."""
+    try:
+        raw = read_raw(path, TOPIC_PREFIX)
+        stamped = [(decode_event(m.data), m.log_time, m.sequence) for m in raw.messages]
+    except Exception:
+        return None
+    report.metadata.update(raw.metadata)
+    return stamped
+
+
 def _indexed(path: Path, report: LogReport) -> list[Stamped]:
+    from mcap.exceptions import McapError
+    from mcap.reader import make_reader
+
     events: list[Stamped] = []
     with open(path, "rb") as f:
         reader = make_reader(f, validate_crcs=True)  # a flipped bit is damage, never data
@@ -281,6 +298,9 @@ def _classify(e: BaseException, path: Path, offset: int) -> Literal["cut", "corr
 
 def _recover(path: Path, report: LogReport) -> list[Stamped]:
     """Stream records; keep every complete, CRC-valid chunk; stop at the first bad byte."""
+    from mcap.records import Channel, Chunk, DataEnd, Footer, Message, Schema
+    from mcap.stream_reader import StreamReader, breakup_chunk
+
     events: list[Stamped] = []
     channels: dict[int, Channel] = {}
     good_offset = 0
@@ -354,8 +374,9 @@ def read_log(path: str | Path) -> tuple[list[Event], LogReport]:
     p = Path(path)
     size = _check_header(p)
     report = LogReport(path=str(p), bytes_total=size)
+    intact = _intact(p, report)
     try:
-        stamped = _indexed(p, report)
+        stamped = intact if intact is not None else _indexed(p, report)
     except Exception:
         report.truncated = True
         report.recovered = True

@@ -31,10 +31,13 @@ if TYPE_CHECKING:
     from engine.events.base import Event
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
-_SCHEMA, _CHANNEL, _MESSAGE, _CHUNK, _DATA_END = 3, 4, 5, 6, 15
+_FOOTER, _SCHEMA, _CHANNEL, _MESSAGE, _CHUNK, _CHUNK_INDEX, _METADATA, _DATA_END = 2, 3, 4, 5, 6, 8, 12, 15
 _U16, _U32, _U64 = struct.Struct("<H"), struct.Struct("<I"), struct.Struct("<Q")
 _MSG_HEAD = struct.Struct("<HIQQ")  # channel_id, sequence, log_time, publish_time
 _CHUNK_HEAD = struct.Struct("<QQQI")  # start, end, uncompressed_size, uncompressed_crc
+_FOOTER_BODY = struct.Struct("<QQI")  # summary_start, summary_offset_start, summary_crc
+#: the Footer record (opcode, length, body) before the closing magic
+_FOOTER_SIZE = 1 + 8 + _FOOTER_BODY.size
 
 
 class RawLogUnavailable(ValueError):
@@ -172,6 +175,48 @@ def _string(buf: memoryview, at: int) -> tuple[str, int]:
     return bytes(buf[at + 4: at + 4 + n]).decode(), at + 4 + n
 
 
+def _string_map(buf: memoryview, at: int, end: int) -> dict[str, str]:
+    """A ``Map<string, string>``: its byte length, then key and value strings."""
+    (n,) = _U32.unpack_from(buf, at)
+    at, stop = at + 4, at + 4 + n
+    if stop > end:
+        raise RawLogUnavailable("a metadata record is cut off")
+    out: dict[str, str] = {}
+    while at < stop:
+        key, at = _string(buf, at)
+        out[key], at = _string(buf, at)
+    if at != stop:
+        raise RawLogUnavailable("a metadata record's map overruns it")
+    return out
+
+
+def _check_summary(buf: memoryview, data_end: int, chunks: list[int]) -> None:
+    """The file's Footer follows ``DataEnd`` and points at a summary section whose CRC
+    holds and whose chunk index names exactly the chunks read (``chunks``: their offsets).
+
+    The mcap library's indexed reader reads the summary before any message, and reads
+    the chunks its index names, where the index says they are: a log whose summary is
+    missing or damaged, or whose chunks are not those the index names, is one it reads
+    otherwise than a walk of the records does, so this reader refuses it (the caller
+    falls back to the library).
+    """
+    at = len(buf) - len(MCAP_MAGIC) - _FOOTER_SIZE
+    if at < data_end or buf[at] != _FOOTER or _U64.unpack_from(buf, at + 1)[0] != _FOOTER_BODY.size:
+        raise RawLogUnavailable("no Footer record before the closing magic")
+    start, _offsets, crc = _FOOTER_BODY.unpack_from(buf, at + 9)
+    if crc and zlib.crc32(buf[start: at + 9 + 16]) != crc:
+        raise RawLogUnavailable("the summary section fails its CRC")
+    indexed, pos = [], start
+    while pos < at:
+        op = buf[pos]
+        (length,) = _U64.unpack_from(buf, pos + 1)
+        if op == _CHUNK_INDEX:
+            indexed.append(_U64.unpack_from(buf, pos + 9 + 16)[0])  # after message_start_time, message_end_time
+        pos += 9 + length
+    if pos != at or indexed != chunks:
+        raise RawLogUnavailable("the chunk index does not name the chunks the file holds")
+
+
 @cache
 def _zstd() -> Any:
     import zstandard
@@ -201,6 +246,9 @@ class _Scanner:
         self.schemas: dict[int, tuple[str, bytes]] = {}
         self.channels: dict[int, tuple[str, int]] = {}
         self.messages: list[RawMessage] = []
+        self.metadata: dict[str, dict[str, str]] = {}
+        #: where each chunk record starts, in file order (``_check_summary`` holds them to the index)
+        self.chunks: list[int] = []
 
     def records(self, buf: memoryview, at: int, end: int, top: bool) -> int:
         """Parse records in ``buf[at:end]``; returns the offset after ``DataEnd`` (top level) or ``end``."""
@@ -226,6 +274,9 @@ class _Scanner:
                 cid, sid = struct.unpack_from("<HH", buf, body)
                 topic, _p = _string(buf, body + 4)
                 self.channels[cid] = (topic, sid)
+            elif op == _METADATA and top:
+                name, p = _string(buf, body)
+                self.metadata[name] = _string_map(buf, p, at)
             elif op == _DATA_END and top:
                 return at
         if top:
@@ -247,6 +298,9 @@ class _Scanner:
         _start, _stop, size, crc = _CHUNK_HEAD.unpack_from(buf, body)
         kind, p = _string(buf, body + _CHUNK_HEAD.size)
         (n,) = _U64.unpack_from(buf, p)
+        if p + 8 + n != end:
+            raise RawLogUnavailable("a chunk's records do not fill it")
+        self.chunks.append(body - 9)
         data = _decompress(kind, bytes(buf[p + 8: p + 8 + n]), size)
         if len(data) != size or (crc and zlib.crc32(data) != crc):
             raise RawLogUnavailable("a chunk fails its CRC")
@@ -266,7 +320,7 @@ def read_raw(path: str | Path, topic_prefix: str = "/corelnav/") -> RawLog:
     buf = memoryview(data)
     scan = _Scanner(topic_prefix)
     try:
-        scan.records(buf, len(MCAP_MAGIC), len(buf) - len(MCAP_MAGIC), top=True)
+        _check_summary(buf, scan.records(buf, len(MCAP_MAGIC), len(buf) - len(MCAP_MAGIC), top=True), scan.chunks)
     except (struct.error, UnicodeDecodeError, zlib.error, ValueError) as e:
         if isinstance(e, RawLogUnavailable):
             raise
@@ -276,7 +330,7 @@ def read_raw(path: str | Path, topic_prefix: str = "/corelnav/") -> RawLog:
     msgs = scan.messages
     if any(b.log_time <= a.log_time for a, b in zip(msgs, msgs[1:], strict=False)):
         raise RawLogUnavailable(f"{p}: messages are not in log-time order")
-    return RawLog(str(p), msgs)
+    return RawLog(str(p), msgs, scan.metadata)
 
 
 __all__ = ["RawLog", "RawLogUnavailable", "RawMessage", "RecordedAnswer", "raw_digest_update", "read_raw"]

@@ -140,3 +140,83 @@ def test_every_event_type_has_a_json_schema() -> None:
     for cls in EVENT_TYPES:
         schema = json.loads(schema_for(cls))
         assert schema["type"] == "object" and "type" in schema["properties"]
+
+
+# --------------------------------------------------------------------------- the intact path
+
+
+def _read_both(path: Path, monkeypatch: pytest.MonkeyPatch) -> tuple[object, object]:
+    """read_log's answer, and the mcap library's (the intact path switched off): each
+    as the events' content digests, the report and the metadata, or the error raised."""
+    from engine.events import log as log_module
+
+    def answer() -> object:
+        try:
+            events, report = read_log(path)
+        except Exception as e:  # noqa: BLE001 - an error is an answer to compare too
+            return repr(e)
+        return [e.content_digest() for e in events], report.to_dict(), report.metadata
+
+    ours = answer()
+    with monkeypatch.context() as m:
+        m.setattr(log_module, "_intact", lambda *_: None)
+        library = answer()
+    return ours, library
+
+
+def _record_heads(data: bytes) -> list[int]:
+    """Offsets of every record's opcode, length and leading fields (a chunk's up to its records' length)."""
+    import struct
+
+    out, at = [], 8
+    while at < len(data) - 8:
+        op = data[at]
+        (length,) = struct.unpack_from("<Q", data, at + 1)
+        out.extend(range(at, min(at + (53 if op == 6 else 24), len(data) - 8)))
+        at += 9 + length
+    return out
+
+
+def test_an_intact_log_reads_as_the_mcap_library_reads_it(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    _write(tmp_path / "a.mcap", _events(12), flush_every=4)
+    for path in (tmp_path / "a.mcap", *sorted(GOLDEN.glob("*.mcap"))):
+        ours, library = _read_both(path, monkeypatch)
+        assert ours == library, path
+        assert isinstance(ours, tuple) and ours[2]["corelnav"]["engine_version"]  # metadata read
+
+
+def test_a_damaged_byte_reads_as_the_mcap_library_reads_it(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The intact path refuses every file the library reads otherwise (it then reads it):
+    a byte of any record's head flipped every way, a sample of bytes everywhere else
+    (chunk contents, the summary, the footer)."""
+    _write(tmp_path / "a.mcap", _events(12), flush_every=4)
+    data = (tmp_path / "a.mcap").read_bytes()
+    damaged = tmp_path / "d.mcap"
+    heads = _record_heads(data)
+    assert len(heads) > 600
+    cases = [(off, 0xFF) for off in heads] + [(off, 0x01) for off in range(8, len(data) - 8, 41)]
+    intact = _read_both(tmp_path / "a.mcap", monkeypatch)[0]
+    refused = 0
+    for off, mask in cases:
+        b = bytearray(data)
+        b[off] ^= mask
+        damaged.write_bytes(bytes(b))
+        ours, library = _read_both(damaged, monkeypatch)
+        assert ours == library, (off, mask)
+        refused += ours != intact
+    assert refused > len(cases) // 4  # most damage shows
+
+
+def test_reading_an_intact_log_imports_no_mcap_library() -> None:
+    import subprocess
+    import sys
+
+    code = (
+        "import sys\n"
+        "from engine.events.log import read_log\n"
+        "events, report = read_log(sys.argv[1])\n"
+        "print(len(events), report.intact, sorted(m for m in sys.modules if m == 'mcap' or m.startswith('mcap.')))\n"
+    )
+    p = subprocess.run([sys.executable, "-c", code, str(GOLDEN / "relational-4-no-crossnode.mcap")], capture_output=True, text=True,
+                       timeout=120)
+    assert p.stdout.split() == ["262", "True", "[]"], p.stderr[-2000:]
