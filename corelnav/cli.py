@@ -8,7 +8,6 @@ no traceback unless ``--debug``.
 from __future__ import annotations
 
 import json
-import logging
 import os
 import sys
 import time
@@ -38,37 +37,20 @@ if TYPE_CHECKING:
 # Set PYDANTIC_DISABLE_PLUGINS yourself (to anything, even empty) to have them loaded.
 os.environ.setdefault("PYDANTIC_DISABLE_PLUGINS", "__all__")
 
-LOG_FORMAT = "%(asctime)s %(levelname)s %(name)s: %(message)s"
-_LEVELS = (logging.WARNING, logging.INFO, logging.DEBUG)
-
-
-class _StderrHandler(logging.StreamHandler):
-    """Writes to whatever ``sys.stderr`` is at the time (click's test runner swaps it)."""
-
-    def __init__(self) -> None:
-        super().__init__()
-
-    @property
-    def stream(self) -> Any:
-        return sys.stderr
-
-    @stream.setter
-    def stream(self, _value: Any) -> None:
-        pass
-
-
 def configure_logging(verbosity: int) -> None:
-    """The ``corelnav.*`` loggers (runtime, robot bridge ...) to stderr in one format.
+    """The ``corelnav.*`` loggers (runtime, robot bridge ...) to stderr in one format
+    (``corelnav.logsetup``): now if ``logging`` is imported, else once it is.
 
     0: warnings only, 1 (``-v``): INFO, 2 or more (``-vv``): DEBUG.
     """
-    logger = logging.getLogger("corelnav")
-    for h in [h for h in logger.handlers if isinstance(h, _StderrHandler)]:
-        logger.removeHandler(h)
-    handler = _StderrHandler()
-    handler.setFormatter(logging.Formatter(LOG_FORMAT))
-    logger.addHandler(handler)
-    logger.setLevel(_LEVELS[min(max(verbosity, 0), len(_LEVELS) - 1)])
+    from corelnav.deferred_imports import after_import
+
+    def configure() -> None:
+        from corelnav import logsetup
+
+        logsetup.configure(verbosity)
+
+    after_import("logging", configure)
 
 
 def _print_version(ctx: click.Context, _param: click.Parameter, value: bool) -> None:

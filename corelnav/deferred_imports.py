@@ -14,15 +14,32 @@ normal import would have. Nothing else changes: a module already imported is lef
 alone, and every other import goes to the usual finders. (Python 3.11's lazy loading
 is not thread-safe on that first attribute read; nothing reads these modules from
 several threads.)
+
+It also stands in for pydantic's plugin loader while plugins are disabled
+(``PYDANTIC_DISABLE_PLUGINS`` is ``__all__``, ``1`` or ``true``, as the command line sets it
+unless the user chose otherwise). The first model pydantic builds imports
+``pydantic.plugin._loader``, whose first line imports ``importlib.metadata`` (with
+``email``, ``zipfile`` and ``csv``: about 20 ms, a fifteenth of a first ``corelnav
+inspect``, issue 12) only to find, in ``get_plugins``, that plugins are off. The stand-in's
+``get_plugins`` returns what pydantic's returns then, nothing, and hands every other
+call and attribute to the real module, loaded on that first use: if the variable
+changes while the process runs, or a pydantic version reads another name, the real
+loader answers.
+
+``after_import(name, fn)`` runs ``fn`` once module ``name`` is imported (at once if it is
+already): the command line configures ``logging`` so, only in a process that imports it.
 """
 
 from __future__ import annotations
 
 import importlib.machinery
 import importlib.util
+import os
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Iterable, Sequence
+from functools import cache
 from types import ModuleType
+from typing import Any
 
 #: executed by ``import scipy.sparse`` under numpy 2, used by no command
 DEFERRED = frozenset({"numpy.f2py", "numpy.testing", "numpy.ma", "numpy.polynomial"})
@@ -44,7 +61,117 @@ class _LazyFinder:
         return spec
 
 
+#: pydantic's plugin loader, and the values of its variable with which it loads no plugin
+#: (``pydantic.plugin._loader.get_plugins`` returns ``()`` for these before reading anything)
+PLUGIN_LOADER = "pydantic.plugin._loader"
+PLUGINS_OFF = ("__all__", "1", "true")
+
+
+def _plugins_off() -> bool:
+    return os.environ.get("PYDANTIC_DISABLE_PLUGINS") in PLUGINS_OFF
+
+
+@cache
+def real_plugin_loader() -> ModuleType:
+    """pydantic's own ``pydantic.plugin._loader``, executed apart from ``sys.modules``."""
+    import pydantic.plugin
+
+    spec = importlib.machinery.PathFinder.find_spec(PLUGIN_LOADER, pydantic.plugin.__path__)
+    if spec is None or spec.loader is None:
+        raise ImportError(f"cannot find {PLUGIN_LOADER}")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _get_plugins() -> Iterable[Any]:
+    """``pydantic.plugin._loader.get_plugins``: none while plugins are off, else the real answer."""
+    if _plugins_off():
+        return ()
+    plugins: Iterable[Any] = real_plugin_loader().get_plugins()
+    return plugins
+
+
+def _real_attribute(name: str) -> Any:
+    """Any other name of the stand-in (a module ``__getattr__``): the real loader's."""
+    if name.startswith("__"):
+        raise AttributeError(name)
+    return getattr(real_plugin_loader(), name)
+
+
+class _PluginLoaderStandIn:
+    """The loader of the stand-in module (a loader by protocol, as ``_LazyFinder`` is a finder)."""
+
+    def create_module(self, spec: importlib.machinery.ModuleSpec) -> None:
+        return None  # the default module object
+
+    def exec_module(self, module: ModuleType) -> None:
+        module.get_plugins = _get_plugins  # type: ignore[attr-defined]
+        module.__getattr__ = _real_attribute  # type: ignore[method-assign]
+
+
+class _PluginLoaderFinder:
+    """Finds ``pydantic.plugin._loader`` as the stand-in while plugins are off (else: not at all)."""
+
+    def find_spec(
+        self, fullname: str, path: Sequence[str] | None, target: ModuleType | None = None
+    ) -> importlib.machinery.ModuleSpec | None:
+        if fullname != PLUGIN_LOADER or not _plugins_off():
+            return None
+        return importlib.machinery.ModuleSpec(fullname, _PluginLoaderStandIn())  # type: ignore[arg-type]
+
+
+#: what runs after a module's first import (``after_import``), in the order given
+_AFTER: dict[str, list[Callable[[], None]]] = {}
+
+
+class _ThenRun:
+    """A module's own loader, then the functions waiting for it (a loader by protocol)."""
+
+    def __init__(self, loader: Any) -> None:
+        self.loader = loader
+
+    def create_module(self, spec: importlib.machinery.ModuleSpec) -> ModuleType | None:
+        module: ModuleType | None = self.loader.create_module(spec)
+        return module
+
+    def exec_module(self, module: ModuleType) -> None:
+        self.loader.exec_module(module)
+        for fn in _AFTER.pop(module.__name__, []):
+            fn()
+
+
+class _AfterImportFinder:
+    """Finds a module that functions wait for as the other finders do, its loader wrapped."""
+
+    def find_spec(
+        self, fullname: str, path: Sequence[str] | None, target: ModuleType | None = None
+    ) -> importlib.machinery.ModuleSpec | None:
+        if fullname not in _AFTER:
+            return None
+        for finder in sys.meta_path:
+            if finder is self or not hasattr(finder, "find_spec"):
+                continue
+            spec: importlib.machinery.ModuleSpec | None = finder.find_spec(fullname, path, target)
+            if spec is not None:
+                if spec.loader is not None and hasattr(spec.loader, "exec_module"):
+                    spec.loader = _ThenRun(spec.loader)  # type: ignore[assignment]
+                return spec
+        return None
+
+
+def after_import(name: str, fn: Callable[[], None]) -> None:
+    """Run ``fn`` now if module ``name`` is imported, else right after its first import."""
+    if name in sys.modules:
+        fn()
+        return
+    _AFTER.setdefault(name, []).append(fn)
+    if not any(isinstance(f, _AfterImportFinder) for f in sys.meta_path):
+        sys.meta_path.insert(0, _AfterImportFinder())
+
+
 def defer() -> None:
-    """Install the lazy finder (once per process)."""
-    if not any(isinstance(f, _LazyFinder) for f in sys.meta_path):
-        sys.meta_path.insert(0, _LazyFinder())
+    """Install the lazy finder and the plugin loader's (once per process)."""
+    for finder in (_LazyFinder, _PluginLoaderFinder):
+        if not any(isinstance(f, finder) for f in sys.meta_path):
+            sys.meta_path.insert(0, finder())

@@ -18,7 +18,6 @@ from __future__ import annotations
 import hashlib
 import hmac
 import os
-import secrets
 from pathlib import Path
 
 #: the MAC secret's location (override for tests and shared setups)
@@ -57,7 +56,7 @@ def secret() -> bytes | None:
         path.parent.mkdir(parents=True, exist_ok=True)
         fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
         with os.fdopen(fd, "wb") as f:
-            f.write(secrets.token_bytes(32))
+            f.write(os.urandom(32))  # what secrets.token_bytes(32) returns; secrets costs ~4 ms to import
         return path.read_bytes()
     except FileExistsError:
         try:
@@ -74,14 +73,25 @@ def mac(key: bytes, body: bytes) -> bytes:
 
 
 def write_atomic(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` so that a reader sees the old file or the new one, never half."""
-    import tempfile  # local: with shutil, lzma and bz2 it is a few ms of every command's start
+    """Write ``data`` to ``path`` so that a reader sees the old file or the new one, never half.
 
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-")
+    The temporary file is made as ``tempfile.mkstemp`` makes one (a random name, created
+    exclusively, mode 0600) without importing ``tempfile``: with ``shutil``, ``random``,
+    ``lzma`` and ``bz2`` it was 3 ms of a first ``corelnav inspect`` (issue 12).
+    """
+    for _ in range(100):  # a name taken (by a writer beside this one): draw another
+        tmp = path.parent / f".tmp-{os.urandom(6).hex()}"
+        try:
+            fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_NOFOLLOW", 0), 0o600)
+            break
+        except FileExistsError:
+            continue
+    else:
+        raise FileExistsError(f"{path.parent}: no free temporary name")
     try:
         with os.fdopen(fd, "wb") as f:
             f.write(data)
         os.replace(tmp, path)
     except BaseException:
-        Path(tmp).unlink(missing_ok=True)
+        tmp.unlink(missing_ok=True)
         raise
