@@ -103,8 +103,10 @@ def test_reading_commands_load_no_fold_no_policy_no_viewer(args: list[str], allo
 
 
 def test_the_image_codec_loads_only_for_png_payloads() -> None:
-    """cv2 (slow to import) only when a PNG is decoded or encoded, never for raw arrays; the
-    golden logs hold PNG frames, so reading one does load it (the check sees the import)."""
+    """cv2 (slow to import) only when a PNG libpng must read is decoded or encoded, never for
+    raw arrays; an older log holds PNG frames with row filters, so reading one does load it
+    (the check sees the import; a log of this version's unfiltered frames does not, see
+    tests/core/test_codec.py)."""
     code = """
 import sys
 import numpy as np
@@ -116,7 +118,8 @@ print("cv2" in sys.modules)
 read_log(sys.argv[1])
 print("cv2" in sys.modules)
 """
-    proc = subprocess.run([sys.executable, "-c", code, str(LOG_B)], capture_output=True, text=True, cwd=ROOT)
+    older = GOLDEN / "legacy" / "v1-mixed-2-corelnav.mcap"
+    proc = subprocess.run([sys.executable, "-c", code, str(older)], capture_output=True, text=True, cwd=ROOT)
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.split() == ["False", "True"]
 
