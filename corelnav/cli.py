@@ -135,11 +135,13 @@ def validate_tasks(mission: Mission, where: str) -> None:
             raise UserError(f"{where}: field 'instruction': {e}") from None
 
 
-def _load_log(path: str) -> tuple[list[Any], Any]:
+def _load_log(path: str, packed_arrays: bool = False) -> tuple[list[Any], Any]:
+    """The events of the log at ``path`` and the reader's report, its start checked
+    (``packed_arrays``: as ``read_log``'s, for a summary that never computes with an array)."""
     from engine.events.log import LogError, read_log
     from engine.events.types import MissionStarted
 
-    events, report = read_log(path)
+    events, report = read_log(path, packed_arrays=packed_arrays)
     if report.damage in ("newer", "unknown_type") and not events:
         raise LogError(f"{path}: written by a newer corelnav ({report.error}); upgrade corelnav to read it")
     if not events:
@@ -316,13 +318,17 @@ def log_summary(path: str, instances: bool = False, rescore: bool = False) -> di
         ObservationRejected,
     )
 
-    events, report = _load_log(path)
+    # read with packed arrays (a log this version wrote: no numpy) unless it is folded for
+    # sure; a log that did not end is folded too, its arrays unpacked first
+    events, report = _load_log(path, packed_arrays=not (instances or rescore))
     start: MissionStarted = events[0]
     end = events[-1] if isinstance(events[-1], MissionEnded) else None
     state = None
     if end is None or instances or rescore:  # folded once, if at all (the reducers are imported only then)
+        from engine.events.log import unpacked
         from engine.reducers import fold
 
+        events = [unpacked(e) for e in events]
         state = fold(events)
     if end is not None:
         outcome = dict(end.outcome)

@@ -16,6 +16,11 @@ platform's float formatting, or on which PNG/zlib build encoded an image. So:
   this version imports no cv2; older logs' filtered PNGs still go through libpng.
 * ``content_digest`` hashes *decoded* content (arrays by dtype, shape and raw bytes),
   never encoder output.
+* numpy is imported where an array is made, never by importing this module: reading
+  a log with ``packed_arrays`` in the validation context (``corelnav inspect``) leaves
+  every array as a :class:`PackedArray`, its decoded little-endian bytes, which digests
+  as the array would, so a first ``inspect`` of a log this version wrote imports no
+  numpy (a quarter of its imports, issue 12).
 """
 
 from __future__ import annotations
@@ -24,19 +29,26 @@ import base64
 import hashlib
 import json
 import math
+import sys
 import zlib
+from array import array
 from functools import lru_cache
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
-import numpy as np
-from pydantic import PlainSerializer, PlainValidator, WithJsonSchema
+from pydantic import PlainSerializer, PlainValidator, ValidationInfo, WithJsonSchema
 
-_PNG_DTYPES = {np.dtype(np.uint8), np.dtype(np.uint16)}
+if TYPE_CHECKING:
+    import numpy as np
 #: cv2.imencode options of image payloads: IMWRITE_PNG_COMPRESSION 1, IMWRITE_PNG_FILTER
 #: PNG_FILTER_NONE (the literal values, so the module does not import cv2 to define them);
 #: they change the bytes stored, never what decodes
 PNG_OPTIONS = (16, 1, 19, 8)
 ENCODINGS = ("png", "raw")
+
+
+def _numpy() -> Any:
+    """numpy if something imported it, else None (then no value is a numpy one)."""
+    return sys.modules.get("numpy")
 
 
 def _normalize(value: Any) -> Any:
@@ -47,7 +59,8 @@ def _normalize(value: Any) -> Any:
         return [_normalize(v) for v in value]
     if isinstance(value, bool) or value is None or isinstance(value, str):
         return value
-    if isinstance(value, np.generic):
+    np_ = _numpy()
+    if np_ is not None and isinstance(value, np_.generic):
         value = value.item()
     if isinstance(value, int):
         return int(value)
@@ -55,7 +68,7 @@ def _normalize(value: Any) -> Any:
         if not math.isfinite(value):
             raise ValueError(f"non-finite float {value!r} cannot be stored canonically")
         return 0.0 if value == 0.0 else value
-    if isinstance(value, np.ndarray):
+    if np_ is not None and isinstance(value, np_.ndarray):
         return encode_array(value)
     raise TypeError(f"cannot canonicalize {type(value).__name__}")
 
@@ -74,7 +87,9 @@ def sha256_hex(text: str | bytes) -> str:
 
 
 def _png_encodable(arr: np.ndarray) -> bool:
-    if arr.dtype not in _PNG_DTYPES or arr.size == 0:
+    import numpy as np
+
+    if arr.dtype not in (np.dtype(np.uint8), np.dtype(np.uint16)) or arr.size == 0:
         return False
     if arr.ndim == 2:
         return True
@@ -82,12 +97,15 @@ def _png_encodable(arr: np.ndarray) -> bool:
 
 
 def _le_bytes(arr: np.ndarray) -> bytes:
+    import numpy as np
+
     return np.ascontiguousarray(arr).astype(arr.dtype.newbyteorder("<"), copy=False).tobytes()
 
 
 def encode_png(arr: np.ndarray, options: tuple[int, ...] = PNG_OPTIONS) -> bytes:
     """The PNG bytes of an image (``options``: cv2.imencode's; tests write older settings)."""
     import cv2  # local: cv2 import is slow and only needed for image payloads
+    import numpy as np
 
     img = arr[:, :, ::-1] if arr.ndim == 3 else arr  # stored RGB, cv2 writes BGR
     ok, buf = cv2.imencode(".png", np.ascontiguousarray(img), list(options))
@@ -101,6 +119,8 @@ def encode_array(arr: np.ndarray, encoding: str | None = None) -> dict[str, Any]
 
     ``encoding`` forces one of :data:`ENCODINGS` (``png`` only for images).
     """
+    import numpy as np
+
     arr = np.asarray(arr)
     image = _png_encodable(arr)
     encoding = encoding or ("png" if image else "raw")
@@ -125,8 +145,49 @@ _PNG_CHANNELS = {0: 1, 2: 3}
 _PNG_ROWS_PER_BLOCK = 8
 
 
+class PlainPng:
+    """An unfiltered PNG inflated: its rows, each after its filter byte (0), and its header."""
+
+    __slots__ = ("channels", "depth", "height", "rows", "width")
+
+    def __init__(self, rows: bytes, width: int, height: int, channels: int, depth: int) -> None:
+        self.rows, self.width, self.height, self.channels, self.depth = rows, width, height, channels, depth
+
+    @property
+    def stride(self) -> int:
+        """Bytes of one row's pixels (its filter byte not counted)."""
+        return self.width * self.channels * self.depth // 8
+
+    def pixel_bytes(self) -> bytes:
+        """The pixels row after row, without filter bytes; 16-bit samples little-endian."""
+        stride, row = self.stride, self.stride + 1
+        rows = self.rows
+        data = b"".join([rows[at + 1 : at + row] for at in range(0, len(rows), row)])
+        if self.depth == 16:  # PNG stores samples big-endian: swap each pair
+            samples = array("H")
+            samples.frombytes(data)
+            samples.byteswap()
+            data = samples.tobytes()
+        assert len(data) == stride * self.height
+        return data
+
+
 def decode_plain_png(raw: bytes) -> np.ndarray | None:
-    """The pixels (RGB order) of a PNG as ``encode_png`` writes it, with ``zlib`` alone.
+    """The pixels (RGB order) of a PNG as ``encode_png`` writes it, with ``zlib`` alone
+    (``inflate_plain_png``; None for any other PNG, ``ValueError`` for a damaged one)."""
+    plain = inflate_plain_png(raw)
+    if plain is None:
+        return None
+    import numpy as np
+
+    pixels = np.frombuffer(plain.rows, np.uint8).reshape(plain.height, plain.stride + 1)[:, 1:]
+    pixels = np.ascontiguousarray(pixels)
+    out = pixels.view(">u2").astype(np.uint16) if plain.depth == 16 else pixels
+    return out.reshape((plain.height, plain.width, plain.channels) if plain.channels > 1 else (plain.height, plain.width))
+
+
+def inflate_plain_png(raw: bytes) -> PlainPng | None:
+    """A PNG as ``encode_png`` writes it, inflated with ``zlib`` alone.
 
     Why: reading a log decodes every image payload, and importing cv2 for it was a tenth
     of a first ``corelnav inspect`` (issue 12). Images are written without row filters, so
@@ -187,16 +248,17 @@ def decode_plain_png(raw: bytes) -> np.ndarray | None:
         raise ValueError("corrupt PNG array payload (zlib)") from None
     if rest or not inflate.eof or sum(len(p) for p in parts) != height * row:
         raise ValueError("corrupt PNG array payload (size)")
-    pixels = np.frombuffer(b"".join(parts), np.uint8).reshape(height, row)[:, 1:]
-    pixels = np.ascontiguousarray(pixels)
-    out = pixels.view(">u2").astype(np.uint16) if depth == 16 else pixels
-    return out.reshape((height, width, channels) if channels > 1 else (height, width))
+    return PlainPng(b"".join(parts), width, height, channels, depth)
 
 
 def decode_array(obj: Any) -> np.ndarray:
     """Inverse of :func:`encode_array`; also accepts an ndarray (already decoded)."""
+    import numpy as np
+
     if isinstance(obj, np.ndarray):
         return obj
+    if isinstance(obj, PackedArray):
+        return obj.unpack()
     if not isinstance(obj, dict) or not {"dtype", "shape", "encoding", "data"} <= obj.keys():
         raise ValueError("array payload must be an object with dtype, shape, encoding and data")
     dtype = np.dtype(obj["dtype"]).newbyteorder("<")
@@ -225,10 +287,71 @@ def decode_array(obj: Any) -> np.ndarray:
 
 
 def _serialize_array(arr: np.ndarray) -> dict[str, Any]:
-    return encode_array(arr)
+    return encode_array(arr.unpack() if isinstance(arr, PackedArray) else arr)
 
 
-def _validate_array(obj: Any) -> np.ndarray:
+#: dtypes a payload may name for :func:`packed_array` (as ``dtype.str`` writes them, less
+#: the byte order) -> item size; any other goes to numpy, which knows what it means
+_PACKABLE = {f"{kind}{size}": size for kind in "ui" for size in (1, 2, 4, 8)} | {f"f{size}": size for size in (2, 4, 8)}
+#: the PNG bit depth of the two image dtypes
+_PNG_DEPTH = {"u1": 8, "u2": 16}
+assert array("H").itemsize == 2  # PlainPng.pixel_bytes swaps 16-bit samples as "H" items
+
+
+class PackedArray:
+    """An array payload decoded to its little-endian bytes, without numpy: what
+    ``content_digest`` hashes of the array it stands for (dtype, shape, bytes), and
+    nothing else. Events read with ``packed_arrays`` (``corelnav inspect``) hold these;
+    :meth:`unpack` makes the array (``engine.events.log.unpacked`` an event's)."""
+
+    __slots__ = ("data", "dtype", "shape")
+
+    def __init__(self, dtype: str, shape: tuple[int, ...], data: bytes) -> None:
+        self.dtype, self.shape, self.data = dtype, shape, data
+
+    def unpack(self) -> np.ndarray:
+        """The array, exactly as :func:`decode_array` decodes the payload (read-only)."""
+        import numpy as np
+
+        dtype = np.dtype(self.dtype)
+        arr = np.frombuffer(self.data, dtype.newbyteorder("<")).astype(dtype.newbyteorder("=")).reshape(self.shape)
+        arr.flags.writeable = False
+        return arr
+
+    def __repr__(self) -> str:
+        return f"PackedArray({self.dtype!r}, {self.shape!r}, {len(self.data)} bytes)"
+
+
+def packed_array(obj: Any) -> Any:
+    """A payload as a :class:`PackedArray`, where it is one ``encode_array`` writes (a dtype
+    of :data:`_PACKABLE`; raw bytes, or an unfiltered PNG of its image's dtype and shape).
+    Anything else, damage included, goes to :func:`decode_array` (numpy, cv2): its array,
+    or its error, is the answer then, so reading packed refuses and digests what reading
+    unpacked does."""
+    if isinstance(obj, dict) and type(obj.get("shape")) is list and isinstance(obj.get("data"), str):
+        dtype, shape = obj.get("dtype"), obj["shape"]
+        size = _PACKABLE.get(dtype) if isinstance(dtype, str) else None
+        if isinstance(dtype, str) and size is not None and all(type(n) is int and n >= 0 for n in shape):
+            raw = base64.b64decode(obj["data"], validate=True)
+            count = math.prod(shape)
+            if obj.get("encoding") == "raw" and len(raw) == count * size:
+                return PackedArray(dtype, tuple(shape), raw)
+            if obj.get("encoding") == "png" and dtype in _PNG_DEPTH:
+                plain = inflate_plain_png(raw)
+                if (plain is not None and plain.depth == _PNG_DEPTH[dtype]
+                        and list(shape) == ([plain.height, plain.width] + ([plain.channels] if plain.channels > 1 else []))):
+                    return PackedArray(dtype, tuple(shape), plain.pixel_bytes())
+    return decode_array(obj)
+
+
+def _validate_array(obj: Any, info: ValidationInfo) -> Any:
+    """An Array field's value: decoded (read-only), or packed where the validation context asks."""
+    if isinstance(obj, PackedArray):
+        return obj
+    if isinstance(obj, dict) and info.context is not None and info.context.get("packed_arrays"):
+        return packed_array(obj)
+    import numpy as np
+
     arr = decode_array(obj) if not isinstance(obj, np.ndarray) else obj
     if arr.flags.writeable:
         arr = arr.copy()
@@ -248,13 +371,24 @@ ARRAY_JSON_SCHEMA: dict[str, Any] = {
     "required": ["dtype", "shape", "encoding", "data"],
 }
 
-#: A numpy array field of an event: decoded in Python, base64 PNG/raw in JSON, read-only.
-Array = Annotated[
-    np.ndarray,
-    PlainValidator(_validate_array),
-    PlainSerializer(_serialize_array, when_used="json"),
-    WithJsonSchema(ARRAY_JSON_SCHEMA),
-]
+#: A numpy array field of an event: decoded in Python, base64 PNG/raw in JSON, read-only
+#: (a :class:`PackedArray` where read with ``packed_arrays``). Its runtime annotation is
+#: ``Any`` so that defining the events imports no numpy; the validator and the schema
+#: are what pydantic uses of it.
+if TYPE_CHECKING:
+    Array = Annotated[
+        np.ndarray,
+        PlainValidator(_validate_array),
+        PlainSerializer(_serialize_array, when_used="json"),
+        WithJsonSchema(ARRAY_JSON_SCHEMA),
+    ]
+else:
+    Array = Annotated[
+        Any,
+        PlainValidator(_validate_array),
+        PlainSerializer(_serialize_array, when_used="json"),
+        WithJsonSchema(ARRAY_JSON_SCHEMA),
+    ]
 
 
 # --------------------------------------------------------------------------- digests
@@ -277,6 +411,8 @@ def _str_bytes(value: str) -> bytes:
 def _array_bytes(arr: np.ndarray) -> np.ndarray:
     """The array's little-endian bytes as a contiguous array (hashlib reads its buffer: no copy
     where it is already contiguous and little-endian, as every decoded array is)."""
+    import numpy as np
+
     data = np.ascontiguousarray(arr)
     return data if data.dtype.byteorder != ">" else data.astype(data.dtype.newbyteorder("<"))
 
@@ -300,10 +436,7 @@ def _digest_parts(value: Any, out: list[Any]) -> None:
         out.append(repr(0.0 if value == 0.0 else value).encode())
     elif type(value) is str:
         out.append(_str_bytes(value))
-    elif isinstance(value, np.ndarray):
-        out.append(b"A" + value.dtype.str.lstrip("<>|=").encode() + repr(tuple(value.shape)).encode())
-        out.append(_array_bytes(value))
-    elif isinstance(value, dict):
+    elif isinstance(value, dict):  # (an array is never a dict, list or tuple: their order does not matter)
         out.append(b"{")
         for k in sorted(value):
             out.append(_key_bytes(str(k)))  # = canonical_json of a string key, then ":"
@@ -315,6 +448,12 @@ def _digest_parts(value: Any, out: list[Any]) -> None:
             _digest_parts(v, out)
             out.append(b",")
         out.append(b"]")
+    elif type(value) is PackedArray:  # hashed as the array it stands for
+        out.append(b"A" + value.dtype.encode() + repr(value.shape).encode())
+        out.append(value.data)
+    elif (np_ := _numpy()) is not None and isinstance(value, np_.ndarray):
+        out.append(b"A" + value.dtype.str.lstrip("<>|=").encode() + repr(tuple(value.shape)).encode())
+        out.append(_array_bytes(value))
     else:
         out.append(canonical_json(value).encode())
 

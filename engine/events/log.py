@@ -31,9 +31,10 @@ from functools import cache
 from pathlib import Path
 from typing import IO, TYPE_CHECKING, Any, Literal
 
-from pydantic import ValidationError
+from pydantic import BaseModel, ValidationError
 
 from engine.events.base import Event
+from engine.events.codec import PackedArray
 from engine.events.rawlog import RawMessage, raw_digest_update, read_raw
 from engine.events.types import EVENT_BY_NAME, validate_event
 from engine.events.upcast import SchemaVersionError, upcast
@@ -211,13 +212,43 @@ class LogWriter:
         self.close()
 
 
-def decode_event(data: bytes) -> Event:
-    """Decode one message (JSON) into the current event model, upcasting old versions."""
+#: the validation context of a read with packed arrays (``read_log(packed_arrays=True)``)
+_PACKED = {"packed_arrays": True}
+
+
+def decode_event(data: bytes, packed_arrays: bool = False) -> Event:
+    """Decode one message (JSON) into the current event model, upcasting old versions
+    (``packed_arrays``: its arrays as ``PackedArray``, see ``read_log``)."""
     obj = json.loads(data)
     if not isinstance(obj, dict):
         raise ValueError("event message is not a JSON object")
     obj = upcast(obj)
-    return validate_event(obj)
+    return validate_event(obj, _PACKED if packed_arrays else None)
+
+
+def unpacked(event: Event) -> Event:
+    """``event`` with every ``PackedArray`` in it, at any depth, made the array it stands for
+    (a read with packed arrays, then folded: the same event ``read_log`` gives without them)."""
+    out: Event = _unpacked(event)
+    return out
+
+
+def _unpacked(value: Any) -> Any:
+    """``value`` with its ``PackedArray``s unpacked; the very object where it holds none."""
+    if isinstance(value, PackedArray):
+        return value.unpack()
+    if isinstance(value, BaseModel):
+        update = {name: new for name, old in value if (new := _unpacked(old)) is not old}
+        return value.model_copy(update=update) if update else value
+    if isinstance(value, list | tuple):
+        items = [_unpacked(v) for v in value]
+        if all(a is b for a, b in zip(items, value, strict=True)):
+            return value
+        return items if isinstance(value, list) else tuple(items)
+    if isinstance(value, dict):
+        entries = {k: _unpacked(v) for k, v in value.items()}
+        return entries if any(entries[k] is not v for k, v in value.items()) else value
+    return value
 
 
 def _check_header(path: Path) -> int:
@@ -240,20 +271,20 @@ def _check_header(path: Path) -> int:
 Stamped = tuple[Event, int, int]
 
 
-def _intact(path: Path, report: LogReport) -> list[Stamped] | None:
+def _intact(path: Path, report: LogReport, packed: bool) -> list[Stamped] | None:
     """The events of an intact file (``rawlog.read_raw``), or None: then the mcap library
     reads it and says what is wrong (a file this reader refuses, or a message that does
     not decode, is read again there, so the report is the one it always was)."""
     try:
         raw = read_raw(path, TOPIC_PREFIX)
-        stamped = [(decode_event(m.data), m.log_time, m.sequence) for m in raw.messages]
+        stamped = [(decode_event(m.data, packed), m.log_time, m.sequence) for m in raw.messages]
     except Exception:
         return None
     report.metadata.update(raw.metadata)
     return stamped
 
 
-def _indexed(path: Path, report: LogReport) -> list[Stamped]:
+def _indexed(path: Path, report: LogReport, packed: bool) -> list[Stamped]:
     from mcap.exceptions import McapError
     from mcap.reader import make_reader
 
@@ -267,7 +298,7 @@ def _indexed(path: Path, report: LogReport) -> list[Stamped]:
             report.metadata[name] = md
         for _schema, channel, message in reader.iter_messages(log_time_order=False):
             if channel.topic.startswith(TOPIC_PREFIX):  # other channels (e.g. a Foxglove export) are not events
-                events.append((decode_event(message.data), message.log_time, message.sequence))
+                events.append((decode_event(message.data, packed), message.log_time, message.sequence))
     return events
 
 
@@ -296,7 +327,7 @@ def _classify(e: BaseException, path: Path, offset: int) -> Literal["cut", "corr
     return "corrupt" if remaining > 64 else "cut"
 
 
-def _recover(path: Path, report: LogReport) -> list[Stamped]:
+def _recover(path: Path, report: LogReport, packed: bool) -> list[Stamped]:
     """Stream records; keep every complete, CRC-valid chunk; stop at the first bad byte."""
     from mcap.records import Channel, Chunk, DataEnd, Footer, Message, Schema
     from mcap.stream_reader import StreamReader, breakup_chunk
@@ -314,12 +345,12 @@ def _recover(path: Path, report: LogReport) -> list[Stamped]:
                         if isinstance(sub, Channel):
                             channels[sub.id] = sub
                         elif isinstance(sub, Message) and _is_event(channels, sub):
-                            pending.append((decode_event(sub.data), sub.log_time, sub.sequence))
+                            pending.append((decode_event(sub.data, packed), sub.log_time, sub.sequence))
                     events.extend(pending)
                 elif isinstance(record, Channel):
                     channels[record.id] = record
                 elif isinstance(record, Message) and _is_event(channels, record):
-                    events.append((decode_event(record.data), record.log_time, record.sequence))
+                    events.append((decode_event(record.data, packed), record.log_time, record.sequence))
                 elif isinstance(record, Schema):
                     pass
                 elif isinstance(record, DataEnd | Footer):
@@ -369,18 +400,24 @@ def _is_event(channels: dict[int, Channel], msg: Message) -> bool:
     return ch is None or ch.topic.startswith(TOPIC_PREFIX)
 
 
-def read_log(path: str | Path) -> tuple[list[Event], LogReport]:
-    """Every event of the log in sequence order, and a report of what was recovered."""
+def read_log(path: str | Path, packed_arrays: bool = False) -> tuple[list[Event], LogReport]:
+    """Every event of the log in sequence order, and a report of what was recovered.
+
+    ``packed_arrays``: leave each array a ``PackedArray`` (``engine.events.codec``), its
+    decoded bytes, where numpy is not needed to have them: the events then digest,
+    compare and summarize as ever, but hold no array to compute with (``unpacked``
+    makes them). ``corelnav inspect`` reads so: no numpy for a log this version wrote.
+    """
     p = Path(path)
     size = _check_header(p)
     report = LogReport(path=str(p), bytes_total=size)
-    intact = _intact(p, report)
+    intact = _intact(p, report, packed_arrays)
     try:
-        stamped = intact if intact is not None else _indexed(p, report)
+        stamped = intact if intact is not None else _indexed(p, report, packed_arrays)
     except Exception:
         report.truncated = True
         report.recovered = True
-        stamped = _recover(p, report)
+        stamped = _recover(p, report, packed_arrays)
         if report.damage == "none":
             report.damage = "cut"
     report.integrity = check_sequence(stamped)

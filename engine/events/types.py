@@ -502,14 +502,16 @@ def event_adapter() -> TypeAdapter[Any]:
     return TypeAdapter(AnyEvent)
 
 
-def validate_event(obj: dict[str, Any]) -> Event:
+def validate_event(obj: dict[str, Any], context: dict[str, Any] | None = None) -> Event:
     """``obj`` validated as the event type its ``type`` names: what :func:`event_adapter`
     gives (a discriminated union dispatches on exactly that field), building only the
     schemas of the types a command meets (the models build on first use,
-    ``Frozen.model_config``). A ``type`` no event has goes to the union, for its error."""
+    ``Frozen.model_config``). A ``type`` no event has goes to the union, for its error.
+    ``context``: pydantic's validation context (``{"packed_arrays": True}``: arrays stay
+    :class:`engine.events.codec.PackedArray`)."""
     tag = obj.get("type")
     cls = EVENT_BY_NAME.get(tag) if isinstance(tag, str) else None
     if cls is None:
-        ev: Event = event_adapter().validate_python(obj)
+        ev: Event = event_adapter().validate_python(obj, context=context)
         return ev
-    return cls.model_validate(obj)
+    return cls.model_validate(obj, context=context)

@@ -209,9 +209,10 @@ def test_the_oldest_summaries_are_removed_beyond_the_limit(monkeypatch: pytest.M
 
 def test_a_hit_imports_no_decoder(_own_cache: Path) -> None:
     """In a fresh interpreter, the second ``inspect`` of a log loads neither numpy, pydantic,
-    OpenCV nor the MCAP library. The first one needs numpy and pydantic for a log this
-    version wrote: its PNGs inflate with zlib (no OpenCV) and an intact file's records are
-    read with struct (no MCAP library); an older log's filtered PNGs need OpenCV."""
+    OpenCV nor the MCAP library. The first one needs pydantic alone for a log this version
+    wrote: its arrays stay packed bytes (no numpy), its PNGs inflate with zlib (no OpenCV)
+    and an intact file's records are read with struct (no MCAP library); an older log's
+    filtered PNGs need OpenCV and numpy."""
     log = GOLDEN / "relational-4-no-crossnode.mcap"
     code = ("import json, sys\nfrom corelnav.cli import main\n"
             "try:\n    main(sys.argv[1:], prog_name='corelnav')\nexcept SystemExit:\n    pass\n"
@@ -220,4 +221,4 @@ def test_a_hit_imports_no_decoder(_own_cache: Path) -> None:
     for _ in range(2):
         p = subprocess.run([sys.executable, "-c", code, "inspect", str(log)], capture_output=True, text=True, cwd=ROOT, timeout=120)
         loaded.append(json.loads(p.stderr.strip().splitlines()[-1]))
-    assert loaded == [["numpy", "pydantic"], []]
+    assert loaded == [["pydantic"], []]

@@ -195,3 +195,142 @@ def test_reading_a_log_of_this_version_imports_no_cv2(tmp_path: Path) -> None:
             "assert sum(type(e).__name__ == 'FrameObserved' for e in events) >= 2; print('cv2' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code, str(log)], capture_output=True, text=True, check=True, cwd=root)
     assert out.stdout.strip() == "False"
+
+
+# --------------------------------------------------------------------------- packed arrays
+
+
+def _decoded_and_packed(payload: dict) -> tuple[object, object]:
+    from engine.events.codec import packed_array
+
+    def answer(read: object) -> object:
+        try:
+            return read(json.loads(json.dumps(payload)))  # type: ignore[operator]
+        except Exception as e:  # noqa: BLE001 - the error is the answer to compare
+            return f"{type(e).__name__}: {e}"
+
+    return answer(decode_array), answer(packed_array)
+
+
+def _same_array(decoded: object, packed: object) -> None:
+    """``packed`` stands for ``decoded``: it digests as it does and unpacks to it."""
+    from engine.events.codec import PackedArray
+
+    assert isinstance(decoded, np.ndarray), decoded
+    assert content_digest({"a": packed, "n": 1}).hexdigest() == content_digest({"a": decoded, "n": 1}).hexdigest()
+    back = packed.unpack() if isinstance(packed, PackedArray) else packed
+    assert isinstance(back, np.ndarray) and not back.flags.writeable
+    assert back.dtype == decoded.dtype and back.shape == decoded.shape and np.array_equal(back, decoded, equal_nan=True)
+
+
+IMAGES = st.one_of(
+    hnp.arrays(np.uint16, hnp.array_shapes(min_dims=2, max_dims=2, max_side=12)),
+    hnp.arrays(np.uint8, hnp.array_shapes(min_dims=2, max_dims=2, max_side=12)),
+    hnp.arrays(np.uint8, st.tuples(st.integers(1, 9), st.integers(1, 9), st.just(3))),
+)
+RAW = hnp.arrays(st.sampled_from([np.float16, np.float32, np.float64, np.int8, np.int16, np.int32, np.int64, np.uint32, np.uint64]),
+                 hnp.array_shapes(min_dims=0, max_dims=3, min_side=0, max_side=6))
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.one_of(IMAGES, RAW))
+def test_a_packed_array_digests_and_unpacks_as_the_decoded_one(arr: np.ndarray) -> None:
+    from engine.events.codec import PackedArray
+
+    decoded, packed = _decoded_and_packed(encode_array(arr))
+    assert isinstance(packed, PackedArray)  # every payload this version writes packs
+    _same_array(decoded, packed)
+
+
+def test_payloads_that_do_not_pack_decode_as_ever_or_fail_alike() -> None:
+    """Anything but what encode_array writes goes to numpy (and cv2): its array, or its error."""
+    import base64
+
+    import cv2
+
+    from engine.events.codec import PackedArray, encode_png
+
+    img = np.random.default_rng(3).integers(0, 65535, (6, 4)).astype(np.uint16)
+    png = encode_array(img)
+    filtered = {**png, "data": base64.b64encode(encode_png(img, (cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_PAETH))).decode()}
+    grey = encode_array(img.astype(np.uint8))
+    floats = encode_array(np.arange(6, dtype=np.float32))
+    reshaped = [
+        {**png, "shape": [4, 6]},  # the same pixels in another shape: numpy reshapes them
+        {**png, "shape": [6, 4, 1]},
+        {**grey, "dtype": "u2"},  # an 8-bit image named 16-bit: numpy widens it
+        {**floats, "dtype": "float32"},  # a dtype by name
+        {**encode_array(np.array([True, False])), "shape": [2]},  # bool: not packed
+        filtered,  # row filters: libpng
+    ]
+    for payload in reshaped:
+        decoded, packed = _decoded_and_packed(payload)
+        assert not isinstance(packed, PackedArray), payload
+        _same_array(decoded, packed)
+    decoded, packed = _decoded_and_packed({**floats, "shape": [2, 3]})  # raw bytes in any shape of their size pack
+    assert isinstance(packed, PackedArray)
+    _same_array(decoded, packed)
+    broken = [
+        {**png, "shape": [5, 4]},
+        {**floats, "shape": [7]},
+        {**floats, "data": floats["data"][:-4]},
+        {**png, "data": base64.b64encode(base64.b64decode(png["data"])[:-12]).decode()},
+        {**png, "data": "not base64!"},
+        {**png, "encoding": "jpeg"},
+        {**png, "shape": [6, -4]},
+        {"dtype": "u2", "shape": [1]},
+    ]
+    for payload in broken:
+        decoded, packed = _decoded_and_packed(payload)
+        assert isinstance(decoded, str) and decoded == packed, payload
+
+
+def test_an_event_read_with_packed_arrays_is_the_same_event_unpacked() -> None:
+    """Every golden log, legacy ones too: same digest, same JSON, and ``unpacked`` gives
+    the arrays ``read_log`` decodes, nested ones (a panorama's views) included."""
+    from pydantic import BaseModel
+
+    from engine.events.codec import PackedArray
+    from engine.events.log import log_digest, read_log, unpacked
+
+    def arrays(value: object) -> list[object]:
+        if isinstance(value, np.ndarray | PackedArray):
+            return [value]
+        if isinstance(value, BaseModel):
+            return [a for _, v in value for a in arrays(v)]
+        if isinstance(value, list | tuple):
+            return [a for v in value for a in arrays(v)]
+        return []
+
+    root = Path(__file__).resolve().parents[1] / "golden"
+    nested = packed_count = 0
+    for path in sorted(root.glob("*.mcap")) + sorted(root.glob("legacy/*.mcap")):
+        decoded, report = read_log(path)
+        packed, packed_report = read_log(path, packed_arrays=True)
+        assert packed_report.to_dict() == report.to_dict()
+        assert log_digest(packed) == log_digest(decoded)
+        assert [e.model_dump_json() for e in packed] == [e.model_dump_json() for e in decoded]
+        for d, p in zip(decoded, packed, strict=True):
+            u = unpacked(p)
+            assert type(u) is type(d) and u.model_dump_json() == d.model_dump_json()
+            got, want = arrays(u), arrays(d)
+            assert len(got) == len(want)
+            for a, b in zip(got, want, strict=True):
+                assert isinstance(a, np.ndarray) and a.dtype == b.dtype and np.array_equal(a, b) and not a.flags.writeable
+            packed_count += sum(isinstance(a, PackedArray) for a in arrays(p))
+            nested += sum(isinstance(a, PackedArray) for _, v in p if isinstance(v, list | tuple) for a in arrays(v))
+    assert packed_count > 1000 and nested > 0
+
+
+def test_a_read_with_packed_arrays_imports_no_numpy_for_a_log_of_this_version() -> None:
+    import subprocess
+    import sys
+
+    root = Path(__file__).resolve().parents[2]
+    code = ("import sys; from engine.events.log import read_log, log_digest; events, _ = read_log(sys.argv[1], packed_arrays=True); "
+            "print(log_digest(events), sorted(m for m in ('numpy', 'cv2') if m in sys.modules))")
+    for log, loaded in (("relational-4-no-crossnode.mcap", "[]"), ("legacy/v1-mixed-2-corelnav.mcap", "['cv2', 'numpy']")):
+        path = root / "tests" / "golden" / log
+        out = subprocess.run([sys.executable, "-c", code, str(path)], capture_output=True, text=True, check=True, cwd=root)
+        digest = (root / "tests" / "golden" / (log.removesuffix(".mcap") + ".digest")).read_text().strip()
+        assert out.stdout.split(" ", 1) == [digest, loaded + "\n"], out.stdout
