@@ -13,8 +13,8 @@ process ``--samples`` times (after one warm-up) and reports, median over the sam
                         re-simulation of the ticks after it, prefix copy), and its parts;
 * ``in_process_s``      ``engine.whatif.whatif`` called again in this process (imports and
                         caches warm: a session that scrubs a timeline), to the first decision;
-* ``import_s``          the module imports of one such fork (``python -X importtime``, less a
-                        bare interpreter's): the part of ``first_decision_s`` no fork start lowers;
+* ``import_s``          the module imports of one such fork (``python -X importtime``, without a
+                        bare interpreter's modules): the part of ``first_decision_s`` no fork start lowers;
 * ``resident_first_decision_s``  the same command handed to a ``corelnav serve`` started by this
                         benchmark (``corelnav/resident.py``; its own socket): launch of the
                         ``corelnav whatif`` process to the first decision, which the server makes.
@@ -99,13 +99,14 @@ def fork_once(log: Path, tick: int, out: Path, env: dict[str, str]) -> dict[str,
 
 def import_s(log: Path, tick: int, out: Path, env: dict[str, str]) -> float:
     """Seconds of module imports in one fork at ``tick`` (``python -X importtime``, counted as
-    ``startup.py`` counts them, less a bare interpreter's): the floor under
+    ``startup.py`` counts them, without a bare interpreter's modules): the floor under
     ``first_decision_s`` that no fork start can lower."""
-    from startup import top_level_import_s  # benchmarks/, this script's directory
+    from startup import import_s as imports_of  # benchmarks/, this script's directory
+    from startup import top_level_imports
 
-    bare = top_level_import_s(["-c", "pass"], env)
-    cmd = top_level_import_s([str(ENTRY), "whatif", str(log), "--from-tick", str(tick), "--ticks", "1", "--out", str(out), "--json"], env)
-    return round(cmd - bare, 3)
+    interpreter = frozenset(top_level_imports(["-c", "pass"], env))
+    cmd = [str(ENTRY), "whatif", str(log), "--from-tick", str(tick), "--ticks", "1", "--out", str(out), "--json"]
+    return round(imports_of(cmd, interpreter, env), 3)
 
 
 def in_process(log: Path, tick: int, out: Path) -> float:

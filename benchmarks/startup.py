@@ -7,24 +7,27 @@ warm) of the installed ``corelnav`` entry point in a fresh interpreter:
 
 - ``wall_s``: the whole process, interpreter start to exit;
 - ``import_s``: the time spent importing modules, from ``python -X importtime`` (the sum
-  of the top-level imports' cumulative times), less what a bare ``python -c pass`` imports
-  (the interpreter's own start-up: ``site``, ``encodings``). Aim: <= 0.3 s (issue 12).
+  of the top-level imports' cumulative times), without the modules a bare ``python -c
+  pass`` imports (the interpreter's own start-up: ``site``, ``encodings``; listed under
+  ``bare_python``). Aim: <= 0.3 s (issue 12).
 
 ``inspect`` is measured three ways: ``inspect_first`` with the user's summary cache emptied
-before every run (a log this code never summarized: every frame decoded, numpy, pydantic,
-OpenCV and mcap imported), ``inspect_again`` with it kept (``corelnav.summary_cache``:
+before every run (a log this code never summarized: every frame decoded, numpy, pydantic
+and the event models imported), ``inspect_again`` with it kept (``corelnav.summary_cache``:
 the summary of an intact log is found by the SHA-256 of its bytes), and
 ``inspect_first_served``, the cache emptied, with a ``corelnav serve`` running that the
 inspect hands the summary to (``corelnav.resident``). The timed processes use a cache
 directory of their own (``CORELNAV_CACHE_DIR``), never the user's, and see no server of
 the user's (``CORELNAV_NO_SERVE``).
 
-The log is the golden ``relational-4-no-crossnode`` log (0.4 MB, 200 ticks), written by an
-older version: its images are PNGs with row filters, which only libpng (OpenCV) reads.
-``inspect_first_current`` is ``inspect_first`` on a log this version writes (a 40-tick
-relational episode recorded at the start), whose unfiltered PNGs decode with ``zlib``
-alone (``engine.events.codec.decode_plain_png``), so no OpenCV is imported. Prints its
-figures as JSON last, with the machine's core count and the sample counts. The timed
+The log is the golden ``relational-4-no-crossnode`` log (0.4 MB, 40 ticks), recorded by
+``tools/regen_golden.py`` with this version's encoder: its PNGs are unfiltered, so they
+decode with ``zlib`` alone (``engine.events.codec.decode_plain_png``), and the file is
+intact, so its records are read with ``struct`` (``engine.events.rawlog``): neither OpenCV
+nor the mcap library is imported. ``inspect_first_older`` is ``inspect_first`` on a log an
+older version wrote (``tests/golden/legacy/v1-mixed-2-corelnav.mcap``, 0.56 MB, 50 ticks,
+schema v1 events upcast on reading), whose PNGs have row filters that only libpng
+(OpenCV) reads: the price of such a log. Prints its figures as JSON last, with the machine's core count and the sample counts. The timed
 processes cache bytecode (``PYTHONPYCACHEPREFIX``, a temporary folder) even where the
 environment sets ``PYTHONDONTWRITEBYTECODE``, as an installed corelnav would.
 """
@@ -46,6 +49,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 LOG = ROOT / "tests" / "golden" / "relational-4-no-crossnode.mcap"
+OLDER_LOG = ROOT / "tests" / "golden" / "legacy" / "v1-mixed-2-corelnav.mcap"
 ENTRY = Path(sys.executable).parent / "corelnav"
 #: the timed interpreters may cache bytecode, as an installed corelnav does, even where this
 #: environment says not to write any (PYTHONDONTWRITEBYTECODE): a cache of their own, kept
@@ -63,19 +67,29 @@ atexit.register(shutil.rmtree, _SOCK_DIR, True)
 SERVED_ENV = {**{k: v for k, v in ENV.items() if k != "CORELNAV_NO_SERVE"}, "CORELNAV_SERVE_SOCKET": str(Path(_SOCK_DIR) / "s.sock")}
 
 
-def top_level_import_s(args: list[str], env: dict[str, str] | None = None) -> float:
-    """Seconds of module imports in one run of ``python -X importtime ARGS`` (top-level cumulative sum;
-    ``env``: the interpreter's environment, by default this benchmark's own bytecode cache)."""
+def top_level_imports(args: list[str], env: dict[str, str] | None = None) -> dict[str, float]:
+    """Seconds per top-level import (its cumulative time) in one run of ``python -X importtime ARGS``
+    (``env``: the interpreter's environment, by default this benchmark's own bytecode cache)."""
     p = subprocess.run([sys.executable, "-X", "importtime", *args], capture_output=True, text=True, cwd=ROOT, timeout=120,
                        env=ENV if env is None else env)
-    total_us = 0
+    out: dict[str, float] = {}
     for line in p.stderr.splitlines():
         if not line.startswith("import time:") or "cumulative" in line:
             continue
         _self, cumulative, name = line[len("import time:"):].split("|", 2)
         if name.startswith(" ") and not name.startswith("  "):  # "| name": a top-level import
-            total_us += int(cumulative)
-    return total_us / 1e6
+            out[name.strip()] = out.get(name.strip(), 0.0) + int(cumulative) / 1e6
+    return out
+
+
+def import_s(args: list[str], interpreter: frozenset[str], env: dict[str, str] | None = None) -> float:
+    """Seconds of one run's imports, less the interpreter's own (``interpreter``: the top-level
+    modules a bare ``python -c pass`` imports, ``site`` and ``encodings`` among them).
+
+    The same modules of the same run are left out, rather than a bare run's time taken
+    away: on this machine two runs a second apart can differ by a tenth.
+    """
+    return sum(t for name, t in top_level_imports(args, env).items() if name not in interpreter)
 
 
 def _wall_s(args: list[str], env: dict[str, str] | None = None) -> float:
@@ -91,7 +105,7 @@ def _no_summaries() -> None:
     shutil.rmtree(Path(_CACHE) / "summaries", ignore_errors=True)
 
 
-def measure(args: list[str], samples: int, bare_import_s: float, before: Callable[[], None] = lambda: None,
+def measure(args: list[str], samples: int, interpreter: frozenset[str], before: Callable[[], None] = lambda: None,
             env: dict[str, str] | None = None) -> dict[str, object]:
     """``samples`` wall times and import times of ``python ARGS``; ``before``: run before each run."""
     before()
@@ -103,7 +117,7 @@ def measure(args: list[str], samples: int, bare_import_s: float, before: Callabl
 
     def imports() -> float:
         before()
-        return max(0.0, top_level_import_s(args, env) - bare_import_s)
+        return import_s(args, interpreter, env)
 
     walls = [wall() for _ in range(samples)]
     imports_s = [imports() for _ in range(samples)]
@@ -140,34 +154,22 @@ def _served(run: Callable[[], dict[str, object]]) -> dict[str, object]:
         server.wait(timeout=60)
 
 
-def current_log(where: Path) -> Path:
-    """A short log written by this version: a relational episode (hash embedder), 40 ticks."""
-    subprocess.run([str(ENTRY), "episodes", "--suite", "relational", "--episodes", "1", "--seed", "5", "--embedder", "hash", "--out", str(where)],
-                   check=True, capture_output=True, env=ENV, cwd=ROOT, timeout=300)
-    (mission,) = sorted(where.glob("*.json"))
-    log = where / "current.mcap"
-    subprocess.run([str(ENTRY), "run", str(mission), "--out", str(log), "--ticks", "40"], check=True, capture_output=True, env=ENV, cwd=ROOT,
-                   timeout=300)
-    return log
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--samples", type=int, default=10)
     args = ap.parse_args()
-    work = Path(tempfile.mkdtemp(prefix="corelnav-startup-log-"))
-    atexit.register(shutil.rmtree, work, True)
-    current = current_log(work)
-    bare = statistics.median(top_level_import_s(["-c", "pass"]) for _ in range(args.samples))
+    bare_runs = [top_level_imports(["-c", "pass"]) for _ in range(args.samples)]
+    interpreter = frozenset().union(*bare_runs)
+    bare = statistics.median(sum(r.values()) for r in bare_runs)
     bare_wall = statistics.median(_wall_s(["-c", "pass"]) for _ in range(args.samples))
     out = {
         "cores": os.cpu_count(),
-        "bare_python": {"wall_s_p50": round(bare_wall, 3), "import_s_p50": round(bare, 3)},
-        "help": measure([str(ENTRY), "--help"], args.samples, bare),
-        "inspect_first": measure([str(ENTRY), "inspect", str(LOG)], args.samples, bare, before=_no_summaries),
-        "inspect_first_current": measure([str(ENTRY), "inspect", str(current)], args.samples, bare, before=_no_summaries),
-        "inspect_again": measure([str(ENTRY), "inspect", str(LOG)], args.samples, bare),
-        "inspect_first_served": _served(lambda: measure([str(ENTRY), "inspect", str(LOG)], args.samples, bare, before=_no_summaries,
+        "bare_python": {"wall_s_p50": round(bare_wall, 3), "import_s_p50": round(bare, 3), "modules": sorted(interpreter)},
+        "help": measure([str(ENTRY), "--help"], args.samples, interpreter),
+        "inspect_first": measure([str(ENTRY), "inspect", str(LOG)], args.samples, interpreter, before=_no_summaries),
+        "inspect_first_older": measure([str(ENTRY), "inspect", str(OLDER_LOG)], args.samples, interpreter, before=_no_summaries),
+        "inspect_again": measure([str(ENTRY), "inspect", str(LOG)], args.samples, interpreter),
+        "inspect_first_served": _served(lambda: measure([str(ENTRY), "inspect", str(LOG)], args.samples, interpreter, before=_no_summaries,
                                                         env=SERVED_ENV)),
         "aim_import_s": 0.3,
     }
