@@ -24,7 +24,10 @@ inspect``, issue 12) only to find, in ``get_plugins``, that plugins are off. The
 ``get_plugins`` returns what pydantic's returns then, nothing, and hands every other
 call and attribute to the real module, loaded on that first use: if the variable
 changes while the process runs, or a pydantic version reads another name, the real
-loader answers.
+loader answers. In the same way ``scipy.sparse.csgraph._laplacian`` is stood in for:
+``scipy.sparse.csgraph`` imports it, and with it ``scipy.sparse.linalg`` (about 60 ms of
+every command that plans: ``run``, ``whatif``, ``replay --check``), for a function no
+command calls; the stand-in's ``laplacian`` loads both on its first call.
 
 ``after_import(name, fn)`` runs ``fn`` once module ``name`` is imported (at once if it is
 already): the command line configures ``logging`` so, only in a process that imports it.
@@ -65,6 +68,9 @@ class _LazyFinder:
 #: (``pydantic.plugin._loader.get_plugins`` returns ``()`` for these before reading anything)
 PLUGIN_LOADER = "pydantic.plugin._loader"
 PLUGINS_OFF = ("__all__", "1", "true")
+#: scipy's graph Laplacian, imported by ``scipy.sparse.csgraph`` (whose shortest paths the
+#: policies use) with ``scipy.sparse.linalg``, which nothing else of corelnav needs
+LAPLACIAN = "scipy.sparse.csgraph._laplacian"
 
 
 def _plugins_off() -> bool:
@@ -72,13 +78,13 @@ def _plugins_off() -> bool:
 
 
 @cache
-def real_plugin_loader() -> ModuleType:
-    """pydantic's own ``pydantic.plugin._loader``, executed apart from ``sys.modules``."""
-    import pydantic.plugin
-
-    spec = importlib.machinery.PathFinder.find_spec(PLUGIN_LOADER, pydantic.plugin.__path__)
+def real_module(name: str) -> ModuleType:
+    """Module ``name`` as its own code makes it, executed apart from ``sys.modules``: what a
+    stand-in hands calls and names to."""
+    package = importlib.import_module(name.rpartition(".")[0])
+    spec = importlib.machinery.PathFinder.find_spec(name, package.__path__)
     if spec is None or spec.loader is None:
-        raise ImportError(f"cannot find {PLUGIN_LOADER}")
+        raise ImportError(f"cannot find {name}")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
@@ -88,37 +94,55 @@ def _get_plugins() -> Iterable[Any]:
     """``pydantic.plugin._loader.get_plugins``: none while plugins are off, else the real answer."""
     if _plugins_off():
         return ()
-    plugins: Iterable[Any] = real_plugin_loader().get_plugins()
+    plugins: Iterable[Any] = real_module(PLUGIN_LOADER).get_plugins()
     return plugins
 
 
-def _real_attribute(name: str) -> Any:
-    """Any other name of the stand-in (a module ``__getattr__``): the real loader's."""
-    if name.startswith("__"):
-        raise AttributeError(name)
-    return getattr(real_plugin_loader(), name)
+def _laplacian(*args: Any, **kwargs: Any) -> Any:
+    """``scipy.sparse.csgraph.laplacian``: its module, and ``scipy.sparse.linalg``, loaded on the first call."""
+    return real_module(LAPLACIAN).laplacian(*args, **kwargs)
 
 
-class _PluginLoaderStandIn:
-    """The loader of the stand-in module (a loader by protocol, as ``_LazyFinder`` is a finder)."""
+#: module -> (whether to stand in for it now, the names the stand-in defines itself)
+STAND_INS: dict[str, tuple[Callable[[], bool], dict[str, Any]]] = {
+    PLUGIN_LOADER: (_plugins_off, {"get_plugins": _get_plugins}),
+    LAPLACIAN: (lambda: True, {"laplacian": _laplacian}),
+}
+
+
+class _StandIn:
+    """The loader of a stand-in module: its own names, and a module ``__getattr__`` that
+    hands any other to the real module (a loader by protocol, as ``_LazyFinder`` is a finder)."""
+
+    def __init__(self, names: dict[str, Any]) -> None:
+        self.names = names
 
     def create_module(self, spec: importlib.machinery.ModuleSpec) -> None:
         return None  # the default module object
 
     def exec_module(self, module: ModuleType) -> None:
-        module.get_plugins = _get_plugins  # type: ignore[attr-defined]
-        module.__getattr__ = _real_attribute  # type: ignore[method-assign]
+        name = module.__name__
+
+        def real_attribute(attr: str) -> Any:
+            if attr.startswith("__"):
+                raise AttributeError(attr)
+            return getattr(real_module(name), attr)
+
+        for key, value in self.names.items():
+            setattr(module, key, value)
+        module.__getattr__ = real_attribute  # type: ignore[method-assign]
 
 
-class _PluginLoaderFinder:
-    """Finds ``pydantic.plugin._loader`` as the stand-in while plugins are off (else: not at all)."""
+class _StandInFinder:
+    """Finds a module of :data:`STAND_INS` as its stand-in, where it applies (else: not at all)."""
 
     def find_spec(
         self, fullname: str, path: Sequence[str] | None, target: ModuleType | None = None
     ) -> importlib.machinery.ModuleSpec | None:
-        if fullname != PLUGIN_LOADER or not _plugins_off():
+        entry = STAND_INS.get(fullname)
+        if entry is None or not entry[0]():
             return None
-        return importlib.machinery.ModuleSpec(fullname, _PluginLoaderStandIn())  # type: ignore[arg-type]
+        return importlib.machinery.ModuleSpec(fullname, _StandIn(entry[1]))  # type: ignore[arg-type]
 
 
 #: what runs after a module's first import (``after_import``), in the order given
@@ -171,7 +195,7 @@ def after_import(name: str, fn: Callable[[], None]) -> None:
 
 
 def defer() -> None:
-    """Install the lazy finder and the plugin loader's (once per process)."""
-    for finder in (_LazyFinder, _PluginLoaderFinder):
+    """Install the lazy finder and the stand-ins' (once per process)."""
+    for finder in (_LazyFinder, _StandInFinder):
         if not any(isinstance(f, finder) for f in sys.meta_path):
             sys.meta_path.insert(0, finder())

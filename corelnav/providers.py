@@ -41,7 +41,6 @@ from __future__ import annotations
 
 import os
 import re
-import tomllib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -88,12 +87,18 @@ class UserLLM:
 
 def _read_config(path: Path) -> dict[str, Any]:
     try:
-        data = tomllib.loads(path.read_text())
+        text = path.read_text()
     except FileNotFoundError:
         return {}
     except OSError as e:
         raise ModelConfigError(f"{path}: cannot read the model config ({e.strerror})") from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+    except UnicodeDecodeError as e:
+        raise ModelConfigError(f"{path}: not valid TOML ({e})") from None
+    import tomllib  # here: most users have no config file, and the parser is 10 ms of a start
+
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
         raise ModelConfigError(f"{path}: not valid TOML ({e})") from None
     llm = data.get("llm", {})
     if not isinstance(llm, dict):

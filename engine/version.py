@@ -8,7 +8,6 @@ digest, so a release that bumps the version changes the digest of every new run.
 
 from __future__ import annotations
 
-import tomllib
 from importlib import metadata
 from pathlib import Path
 
@@ -16,6 +15,8 @@ DISTRIBUTION = "corelnav"
 
 
 def _from_source_tree() -> str:
+    import tomllib  # here: an installed corelnav never reads it (about 10 ms of a start)
+
     pyproject = Path(__file__).resolve().parents[1] / "pyproject.toml"
     try:
         version = tomllib.loads(pyproject.read_text(encoding="utf-8"))["project"]["version"]

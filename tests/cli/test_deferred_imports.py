@@ -78,7 +78,7 @@ def _with_plugins(setting: str, then: str, before: str = "") -> str:
     return (
         "import os, sys\n" + before +
         f"os.environ['PYDANTIC_DISABLE_PLUGINS'] = {setting!r}\n"
-        "from corelnav.deferred_imports import defer, real_plugin_loader\n"
+        "from corelnav.deferred_imports import defer, real_module\n"
         "defer()\n"
         "import pydantic\n"
         "class M(pydantic.BaseModel):\n"
@@ -91,7 +91,7 @@ def test_with_plugins_off_the_stand_in_loader_answers_none_and_reads_no_entry_po
         "print(M(x=1).x, 'importlib.metadata' in sys.modules)\n"
         "loader = sys.modules['pydantic.plugin._loader']\n"
         "print(loader.__spec__.origin is None, tuple(loader.get_plugins()))\n"
-        "print(tuple(real_plugin_loader().get_plugins()))\n"  # the real loader says the same
+        "print(tuple(real_module('pydantic.plugin._loader').get_plugins()))\n"  # the real loader says the same
         # any other name is the real module's
         "print(loader.PYDANTIC_ENTRY_POINT_GROUP, 'importlib.metadata' in sys.modules)\n"
     )
@@ -122,6 +122,30 @@ def test_the_stand_in_asks_the_real_loader_once_plugins_are_switched_on() -> Non
         "print(scans)\n"
     )
     assert _run(_with_plugins("__all__", then, before)) == ["[]", "['pydantic']"]
+
+
+# --------------------------------------------------------------------------- scipy's graph Laplacian
+
+
+def test_csgraph_loads_no_sparse_linalg_until_its_laplacian_is_called() -> None:
+    code = (
+        "import sys\n"
+        "import numpy as np\n"
+        "from corelnav.deferred_imports import defer\n"
+        "if sys.argv[1] == 'defer':\n"
+        "    defer()\n"
+        "from scipy.sparse.csgraph import dijkstra, laplacian\n"
+        "import scipy.sparse.csgraph._laplacian as module\n"
+        "print(dijkstra(np.array([[0.0, 2.0], [2.0, 0.0]]), indices=0).tolist(), 'scipy.sparse.linalg' in sys.modules)\n"
+        "print(laplacian(np.array([[0, 1, 0], [1, 0, 3], [0, 3, 0]])).tolist(), 'scipy.sparse.linalg' in sys.modules)\n"
+        "print(module.LinearOperator.__name__)\n"  # any other name: the real module's
+    )
+    deferred, plain = _run(code, "defer"), _run(code, "plain")
+    assert deferred[0] == "[0.0, 2.0] False"
+    assert deferred[1] == "[[1, -1, 0], [-1, 4, -3], [0, -3, 3]] True"
+    assert [line.rsplit(" ", 1)[0] for line in deferred] == [line.rsplit(" ", 1)[0] for line in plain]
+    assert plain[0].endswith("True")  # what the stand-in is for
+    assert deferred[2] == "LinearOperator"
 
 
 # --------------------------------------------------------------------------- after_import
