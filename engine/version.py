@@ -1,14 +1,16 @@
 """Engine version recorded in every log (``MissionStarted.engine_version``, MCAP metadata).
 
 One source: the ``version`` of ``pyproject.toml``, read from the installed package's
-metadata (``corelnav --version`` prints the same). Run from a source tree that was never
+metadata (``corelnav --version`` prints the same): the name of its ``dist-info``
+directory where that says it, else ``importlib.metadata``. Run from a source tree that was never
 installed, it is read from that tree's ``pyproject.toml``. The value is part of a run's
 digest, so a release that bumps the version changes the digest of every new run.
 """
 
 from __future__ import annotations
 
-from importlib import metadata
+import os
+import sys
 from pathlib import Path
 
 DISTRIBUTION = "corelnav"
@@ -25,7 +27,34 @@ def _from_source_tree() -> str:
     return str(version)
 
 
+def _from_dist_info_name() -> str | None:
+    """The version in the name of the installed ``corelnav-VERSION.dist-info`` directory
+    (wheels and pip's editable installs name it so: the name's version is the metadata's),
+    found as ``importlib.metadata`` finds a distribution: the first ``sys.path`` entry that
+    holds one. None where that entry holds several, or another kind (an ``.egg-info``):
+    ``importlib.metadata`` decides then. Why: importing ``importlib.metadata`` (``email``,
+    ``zipfile``, ``csv``) was 20-40 ms of every ``run`` and ``whatif`` start (issue 12)."""
+    prefix = DISTRIBUTION + "-"
+    for entry in sys.path:
+        try:
+            names = [n for n in os.listdir(entry or ".") if n.lower().startswith((prefix, DISTRIBUTION + "."))
+                     and n.lower().endswith((".dist-info", ".egg-info"))]
+        except OSError:
+            continue
+        if names:
+            info = [n for n in names if n.endswith(".dist-info")]
+            if len(info) == 1 and len(names) == 1:
+                return info[0][len(prefix) : -len(".dist-info")]
+            return None
+    return None
+
+
 def package_version() -> str:
+    fast = _from_dist_info_name()
+    if fast is not None:
+        return fast
+    from importlib import metadata
+
     try:
         return metadata.version(DISTRIBUTION)
     except metadata.PackageNotFoundError:

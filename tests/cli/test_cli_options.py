@@ -61,9 +61,29 @@ def test_version_is_the_package_metadata_version() -> None:
     assert _from_source_tree() == expected
 
 
+def test_the_version_is_read_from_the_dist_info_name_as_importlib_metadata_finds_it(tmp_path: Path,
+                                                                                     monkeypatch: pytest.MonkeyPatch) -> None:
+    from engine.version import _from_dist_info_name
+
+    assert _from_dist_info_name() in (None, metadata.version("corelnav"))  # this install: found, and the metadata's
+    empty, wheel, egg, twice = (tmp_path / n for n in ("empty", "wheel", "egg", "twice"))
+    for d in (empty, wheel, egg, twice):
+        d.mkdir()
+    (wheel / "corelnav-9.9.1.dist-info").mkdir()
+    (wheel / "corelnav_other-1.0.dist-info").mkdir()  # another distribution
+    (egg / "corelnav.egg-info").mkdir()
+    (twice / "corelnav-1.0.dist-info").mkdir()
+    (twice / "corelnav-2.0.dist-info").mkdir()
+    for path, want in (([str(empty), str(wheel)], "9.9.1"), ([str(egg), str(wheel)], None), ([str(twice)], None),
+                       ([str(empty), str(tmp_path / "missing")], None)):
+        monkeypatch.setattr(sys, "path", path)
+        assert _from_dist_info_name() == want, path
+
+
 def test_help_does_not_pay_for_the_version_lookup() -> None:
     """``--help`` imports neither ``engine.version`` nor ``importlib.metadata`` (about 80 ms of
-    start-up); ``--version`` reads the version when asked (benchmarks/startup.py times both)."""
+    start-up); ``--version`` reads the version when asked (benchmarks/startup.py times both;
+    ``importlib.metadata`` only where the install's dist-info name does not say it)."""
     code = (
         "import sys\n"
         "from corelnav.cli import main\n"
@@ -73,9 +93,9 @@ def test_help_does_not_pay_for_the_version_lookup() -> None:
         "    pass\n"
         "print(sorted(m for m in ('engine.version', 'importlib.metadata') if m in sys.modules), file=sys.stderr)\n"
     )
-    for args, want in ((["--help"], "[]"), (["--version"], "['engine.version', 'importlib.metadata']")):
+    for args, want in ((["--help"], "[]"), (["--version"], "['engine.version'")):
         p = subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True, cwd=ROOT, timeout=60)
-        assert p.stderr.strip().splitlines()[-1] == want, (args, p.stderr)
+        assert p.stderr.strip().splitlines()[-1].startswith(want), (args, p.stderr)  # importlib.metadata: as the install has it
 
 
 def test_the_command_line_skips_pydantic_plugin_discovery_unless_told_otherwise(tmp_path: Path) -> None:
