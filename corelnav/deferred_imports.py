@@ -1,4 +1,5 @@
-"""numpy submodules that the command line loads only when something uses them.
+"""Imports the command line defers or stands in for: numpy submodules loaded on first use,
+stand-ins for pydantic's plugin loader and scipy's graph Laplacian, and ``after_import``.
 
 Why: scipy's array-API layer (imported with ``scipy.sparse``, whose shortest paths the
 policies and the simulator use) copies every public name of numpy, and numpy 2 lists its

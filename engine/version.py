@@ -2,8 +2,8 @@
 
 One source: the ``version`` of ``pyproject.toml``, read from the installed package's
 metadata (``corelnav --version`` prints the same): the name of its ``dist-info``
-directory where that says it, else ``importlib.metadata``. Run from a source tree that was never
-installed, it is read from that tree's ``pyproject.toml``. The value is part of a run's
+directory where that says it, else ``importlib.metadata``. Run from a source tree that
+was never installed, it is read from that tree's ``pyproject.toml``. The value is part of a run's
 digest, so a release that bumps the version changes the digest of every new run.
 """
 
@@ -42,10 +42,9 @@ def _from_dist_info_name() -> str | None:
         except OSError:
             continue
         if names:
-            info = [n for n in names if n.endswith(".dist-info")]
-            if len(info) == 1 and len(names) == 1:
-                return info[0][len(prefix) : -len(".dist-info")]
-            return None
+            one = names[0]
+            dist_info = len(names) == 1 and one.startswith(prefix) and one.endswith(".dist-info")
+            return one[len(prefix) : -len(".dist-info")] if dist_info else None
     return None
 
 

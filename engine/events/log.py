@@ -16,8 +16,9 @@ Reader
     not imported, a fifteenth of a first ``corelnav inspect``, issue 12). Any other file
     goes to the mcap library: its indexed reader, and where that fails a streaming
     recovery path for files cut off by a crash (or corrupted), which returns every event
-    of the complete chunks and a ``LogReport`` saying how many bytes were lost. It raises ``LogError`` (one clear line) only when nothing of the file is an
-    MCAP log (missing, empty, wrong magic).
+    of the complete chunks and a ``LogReport`` saying how many bytes were lost. It
+    raises ``LogError`` (one clear line) only when nothing of the file is an MCAP log
+    (missing, empty, wrong magic).
 """
 
 from __future__ import annotations
